@@ -1,0 +1,1 @@
+"""Warp kernels (installed as ``splatrig.kernels``)."""

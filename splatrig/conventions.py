@@ -1,0 +1,35 @@
+"""The conventions of splatrig, stated once.
+
+* **Quaternions** are stored ``(w, x, y, z)`` everywhere in splatrig, as the 3DGS PLY
+  stores ``rot_0..3``. Warp's ``wp.quat`` is ``(x, y, z, w)``: the only conversion
+  happens at the kernel boundary (:func:`wxyz_to_xyzw`, :func:`xyzw_to_wxyz`).
+* **Canonical frame** (the rest pose of every rig): right-handed, **+Y up**, the
+  character faces **+Z**, its left hand points to **+X** (the glTF convention).
+  Inputs come in any frame; a rig stores the similarity ``canonical_from_input``.
+* **Units**: canonical space keeps the input's length unit (scale 1 unless the user
+  asks otherwise); the rig records the unit name. Motion clips are rescaled by leg
+  length, so no absolute unit is ever assumed.
+* **Bone transforms** are 4x4 float matrices acting on column vectors
+  (``p' = M[:3, :3] @ p + M[:3, 3]``), in the Mixamo-52 order of
+  :mod:`splatrig.skeleton`.
+* **Dual quaternions** are 8 floats: real part ``(w, x, y, z)`` then dual part
+  ``(w, x, y, z)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+UP = np.array([0.0, 1.0, 0.0])
+FORWARD = np.array([0.0, 0.0, 1.0])
+LEFT = np.array([1.0, 0.0, 0.0])
+
+
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """(..., 4) w,x,y,z -> x,y,z,w (Warp's order)."""
+    return np.concatenate([q[..., 1:4], q[..., :1]], axis=-1)
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """(..., 4) x,y,z,w (Warp's order) -> w,x,y,z."""
+    return np.concatenate([q[..., 3:4], q[..., :3]], axis=-1)
