@@ -1,0 +1,1 @@
+"""Sub-commands of the ``splatrig`` CLI (see :mod:`splatrig.cli`)."""
