@@ -16,6 +16,7 @@ from splatrig import quaternion as Q
 from splatrig import skeleton as S
 from splatrig.export.bind import blend_dual_quaternions
 from splatrig.gaussians import Gaussians
+from splatrig.retarget import Clip
 from splatrig.rigfile import Rig
 
 
@@ -28,13 +29,6 @@ class Character:
     normals: np.ndarray
     uv: np.ndarray
     source: object = None
-
-
-@dataclass
-class Clip:
-    local_rotations: np.ndarray
-    root_translation: np.ndarray
-    fps: float = 30.0
 
 
 def random_rotations(rng: np.random.Generator, shape: tuple, max_angle: float) -> np.ndarray:
@@ -111,7 +105,7 @@ def make_clip(frames: int = 12, seed: int = 1, fps: float = 30.0) -> Clip:
     rng = np.random.default_rng(seed)
     rot = random_rotations(rng, (frames, S.NUM_BONES), 0.8)
     root = np.cumsum(rng.normal(scale=0.01, size=(frames, 3)), axis=0)
-    return Clip(rot, root, fps)
+    return Clip(Q.from_matrix(rot), root, fps, "synthetic")
 
 
 def make_gaussians(n: int, seed: int = 0, sh_degree: int = 3, points: np.ndarray | None = None) -> Gaussians:

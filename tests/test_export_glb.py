@@ -86,7 +86,7 @@ def test_glb_animation_matches_clip(exported):
     for b in (0, 7, 51):
         xyzw = accessor_array(doc, binary, anim["samplers"][rot[b]]["output"])
         wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], 1)
-        np.testing.assert_allclose(Q.to_matrix(wxyz), clip.local_rotations[:, b], atol=1e-5)
+        np.testing.assert_allclose(Q.to_matrix(wxyz), clip.local_rotations()[:, b], atol=1e-5)
     (trans,) = [c for c in anim["channels"] if c["target"]["path"] == "translation"]
     hips = accessor_array(doc, binary, anim["samplers"][trans["sampler"]]["output"])
     np.testing.assert_allclose(hips, S.TEMPLATE_HEADS[0] + clip.root_translation, atol=1e-5)
@@ -237,8 +237,8 @@ def test_bad_inputs_raise_splatrig_error(tmp_path):
     with pytest.raises(SplatrigError, match="faces"):
         write_rigged_glb(tmp_path / "a.glb", character.rig, BadFaces)
     clip = make_clip(frames=4)
-    clip.root_translation = clip.root_translation[:2]
-    with pytest.raises(SplatrigError, match="root_translation"):
+    clip.local_quats[1, 3] = np.nan
+    with pytest.raises(SplatrigError, match="finite"):
         write_rigged_glb(tmp_path / "a.glb", character.rig, character, clip)
     assert not (tmp_path / "a.glb").exists()
     junk = tmp_path / "junk.glb"

@@ -38,6 +38,7 @@ import numpy as np
 from .. import quaternion as Q
 from ..conventions import wxyz_to_xyzw
 from ..errors import SplatrigError
+from ..retarget import Clip
 from ..rigfile import Rig
 from ..skeleton import BONE_NAMES, NUM_BONES, PARENTS, check_bone_array, children, full_name
 from .bind import points_to_rest
@@ -55,24 +56,6 @@ class MeshLike(Protocol):
 
     vertices: np.ndarray
     faces: np.ndarray
-
-
-class ClipLike(Protocol):
-    """A motion on the Mixamo-52 skeleton: ``local_rotations`` (F, 52, 3, 3) or
-    (F, 52, 4) w,x,y,z relative to the T-pose, ``root_translation`` (F, 3) in the rig's
-    units, ``fps``."""
-
-    local_rotations: np.ndarray
-    root_translation: np.ndarray
-    fps: float
-
-
-def _local_quaternions(clip: ClipLike) -> np.ndarray:
-    """(F, 52, 4) unit w,x,y,z local rotations of ``clip``."""
-    rot = np.asarray(clip.local_rotations, dtype=np.float64)
-    if rot.ndim == 4:
-        return Q.from_matrix(check_bone_array(rot, (3, 3), "clip local_rotations"))
-    return Q.normalize(check_bone_array(rot, (4,), "clip local_rotations"))
 
 
 def _add_skeleton(gltf: GltfBuilder, rest_heads: np.ndarray) -> None:
@@ -223,16 +206,17 @@ def _add_mesh(gltf: GltfBuilder, rig: Rig, mesh: MeshLike, name: str) -> None:
     gltf.add("nodes", {"name": name, "mesh": 0, "skin": 0})
 
 
-def _add_animation(gltf: GltfBuilder, rest_heads: np.ndarray, clip: ClipLike, name: str) -> None:
-    quats = _local_quaternions(clip)
+def _add_animation(gltf: GltfBuilder, rest_heads: np.ndarray, clip: Clip, name: str) -> None:
+    quats = check_bone_array(np.asarray(clip.local_quats, dtype=np.float64), (4,), "clip rotations")
     frames = quats.shape[0]
     root = np.asarray(clip.root_translation, dtype=np.float64)
-    if root.shape != (frames, 3) or not np.isfinite(root).all() or not np.isfinite(quats).all():
-        raise SplatrigError(
-            f"clip root_translation {root.shape} does not match its {frames} frames or is not finite"
-        )
+    if root.shape != (frames, 3):
+        raise SplatrigError(f"clip root_translation {root.shape} does not match its {frames} frames")
+    if not (np.isfinite(root).all() and np.isfinite(quats).all()):
+        raise SplatrigError("clip rotations or root translations are not finite")
     if not (np.isfinite(clip.fps) and clip.fps > 0):
         raise SplatrigError(f"clip fps {clip.fps} is not positive")
+    quats = Q.normalize(quats)
     times = gltf.add_accessor((np.arange(frames) / float(clip.fps)).astype(np.float32), bounds=True)
     samplers: list[dict] = []
     channels: list[dict] = []
@@ -250,7 +234,7 @@ def write_rigged_glb(
     path: str | os.PathLike,
     rig: Rig,
     mesh: MeshLike,
-    clip: ClipLike | None = None,
+    clip: Clip | None = None,
     name: str = "character",
     clip_name: str = "motion",
     protect: tuple[str | os.PathLike, ...] = (),
@@ -262,7 +246,7 @@ def write_rigged_glb(
             not overwrite.
         rig: the rig whose points are the mesh's vertices, in order.
         mesh: see :class:`MeshLike`.
-        clip: optional motion, see :class:`ClipLike`.
+        clip: optional motion (:class:`splatrig.retarget.Clip`), in the rig's units.
 
     Returns:
         The file size in bytes.
