@@ -250,9 +250,10 @@ def detect_name_map(motion: Motion) -> tuple[str, dict[str, str]]:
         for k, v in NAME_MAPS.items()
         if any(s in present for s in SIGNATURES[k])
     }
-    if not candidates:
-        candidates["mixamo"] = mixamo_names(motion)
-    scheme, mapping = max(candidates.items(), key=lambda kv: len(kv[1]))
+    # Mixamo names come last: CMU shares many of them but needs its own map.
+    candidates["mixamo"] = mixamo_names(motion)
+    complete = [(k, v) for k, v in candidates.items() if all(b in v for b in REQUIRED)]
+    scheme, mapping = complete[0] if complete else max(candidates.items(), key=lambda kv: len(kv[1]))
     missing = [b for b in REQUIRED if b not in mapping]
     if missing:
         raise SplatrigError(
