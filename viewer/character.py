@@ -1,0 +1,113 @@
+"""What the viewer draws of the character: splats or a mesh, posed and (optionally) decimated.
+
+viser's splat renderer takes centres (N, 3), full covariances (N, 3, 3), RGB (N, 3)
+and opacities (N, 1); it resends the whole buffer on every update, so while a clip
+plays only a fixed random subset is skinned and sent (:func:`decimation`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from splatrig.errors import SplatrigError
+from splatrig.gaussians import Gaussians
+
+from .poses import Pose, transform_points
+
+#: Grey of a mesh without vertex colours.
+MESH_GREY = np.float32(0.75)
+
+
+@dataclass
+class SplatBuffers:
+    """Splats as viser draws them: ``centers`` (n, 3), ``covariances`` (n, 3, 3), ``opacities`` (n, 1)."""
+
+    centers: np.ndarray
+    covariances: np.ndarray
+    opacities: np.ndarray
+
+
+def splat_buffers(g: Gaussians) -> SplatBuffers:
+    """What viser needs of ``g``: centres, covariances and opacities."""
+    return SplatBuffers(g.means.astype(np.float32), g.covariances(), g.opacities()[:, None])
+
+
+def displayed(b: SplatBuffers, m: np.ndarray) -> SplatBuffers:
+    """``b`` under the affine map ``m`` (4, 4): centres ``A c + t``, covariances ``A Σ Aᵀ``."""
+    a = m[:3, :3].astype(np.float32)
+    return SplatBuffers(transform_points(m, b.centers), a @ b.covariances @ a.T, b.opacities)
+
+
+def decimation(count: int, budget: int, seed: int = 0) -> np.ndarray:
+    """Sorted indices of a fixed random subset of ``min(count, budget)`` of ``count`` points."""
+    if count <= budget:
+        return np.arange(count)
+    return np.sort(np.random.default_rng(seed).permutation(count)[:budget])
+
+
+class SplatCharacter:
+    """A Gaussian-splat character: skinned with the rig's weights, drawn as splats."""
+
+    kind = "splats"
+
+    def __init__(self, gaussians: Gaussians, device: str = "cpu") -> None:
+        self.gaussians = gaussians
+        self.colors = gaussians.colors()
+        self.device = device
+        self._input = splat_buffers(gaussians)
+
+    def __len__(self) -> int:
+        return len(self.gaussians)
+
+    def posed(
+        self, pose: Pose, weights: tuple[np.ndarray, np.ndarray] | None, index: np.ndarray
+    ) -> SplatBuffers:
+        """The splats ``index`` in ``pose``; thinned sets are widened to keep the surface covered.
+
+        ``weights`` are the rig's (N, k) top-k indices and values (needed unless
+        ``pose`` is the input pose).
+        """
+        if pose.transforms is None:
+            b = self._input
+            b = SplatBuffers(b.centers[index], b.covariances[index], b.opacities[index])
+        else:
+            from splatrig.skinning import skin
+
+            sub = self.gaussians.subset(index)
+            skinned = skin(sub, (weights[0][index], weights[1][index]), pose.transforms, device=self.device)
+            b = splat_buffers(skinned)
+        b = displayed(b, pose.display)
+        if len(index) < len(self):
+            # n of N splats cover n/N of the area: widen each by sqrt(N/n), at most 2x.
+            b.covariances = b.covariances * np.float32(min(len(self) / max(len(index), 1), 4.0))
+        return b
+
+
+class MeshCharacter:
+    """A mesh character: vertices skinned with the rig's weights, drawn as a shaded mesh."""
+
+    kind = "mesh"
+
+    def __init__(
+        self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None, device: str = "cpu"
+    ):
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+            raise SplatrigError(f"mesh vertices have shape {vertices.shape}, expected (V>0, 3)")
+        self.vertices = vertices.astype(np.float32)
+        self.faces = faces.astype(np.int64)
+        self.colors = np.full((len(vertices), 3), MESH_GREY, np.float32) if colors is None else colors
+        self.device = device
+
+    def __len__(self) -> int:
+        return int(self.vertices.shape[0])
+
+    def posed(self, pose: Pose, weights: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+        """(V, 3) vertices in ``pose`` (meshes are never decimated: faces need every vertex)."""
+        v = self.vertices
+        if pose.transforms is not None:
+            from splatrig.skinning import skin_points
+
+            v = np.asarray(skin_points(v, weights, pose.transforms, device=self.device), dtype=np.float32)
+        return transform_points(pose.display, v)
