@@ -1,0 +1,248 @@
+"""Animate a rigged character with a retargeted clip: bone transforms, skinned PLY frames.
+
+Per frame f and bone b the transform applied to the character's points is
+
+    ``T_b(f) = S_b(f) · pose_to_rest_b``
+
+with ``pose_to_rest_b`` (from the rig) taking the captured input pose to the canonical
+T-pose rest, and ``S_b(f)`` (:func:`splatrig.skeleton.skinning_transforms` of the clip's
+forward kinematics on ``rig.rest_heads``) taking the rest to the frame pose. Output is
+in the canonical frame (+Y up, facing +Z), or back in the input's frame with
+``output_frame="input"`` (``T_b(f)`` is then preceded by ``canonical_from_input⁻¹``).
+
+:func:`animate` writes ``frame_00000.ply`` … (numbered from 0 in output order) and
+``bones.npz`` (the transforms, bone names and fps, so a viewer can skin on the fly
+from the rest splats and the rig's weights). Every file is written under a temporary
+name and renamed, so an interrupted run leaves only complete frames; a re-run with
+``resume=True`` checks that ``bones.npz`` describes the same animation and skips the
+frames already present.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import SplatrigError
+from .gaussians import Gaussians, save_ply
+from .retarget import Clip
+from .rigfile import Rig
+from .skeleton import BONE_NAMES, PARENTS, skinning_transforms
+
+OUTPUT_FRAMES = ("canonical", "input")
+BONES_FILE = "bones.npz"
+FRAME_PATTERN = "frame_{:05d}"
+
+
+def frame_transforms(rig: Rig, clip: Clip, *, output_frame: str = "canonical") -> np.ndarray:
+    """(F, 52, 4, 4) float64 transforms taking the rig's input-pose points to each frame."""
+    if output_frame not in OUTPUT_FRAMES:
+        raise SplatrigError(f"output_frame must be one of {OUTPUT_FRAMES}, got {output_frame!r}")
+    rest_heads = rig.rest_heads.astype(np.float64)
+    posed = skinning_transforms(rest_heads, clip.world(rest_heads))
+    out = posed @ rig.pose_to_rest.astype(np.float64)
+    if output_frame == "input":
+        out = np.linalg.inv(rig.canonical_from_input.astype(np.float64)) @ out
+    return out
+
+
+def select_frames(
+    clip: Clip, *, start: int = 0, stop: int | None = None, stride: int = 1, fps: float | None = None
+):
+    """The clip resampled to ``fps`` (if given), then frames ``start:stop:stride``."""
+    if fps is not None:
+        clip = clip.resample(fps)
+    return clip.select(start, stop, stride)
+
+
+class Progress:
+    """A one-line progress bar on ``stream`` (stderr), redrawn at most 10 times a second."""
+
+    def __init__(self, total: int, label: str = "", stream: TextIO | None = None, width: int = 30) -> None:
+        self.total, self.label, self.width = max(total, 1), label, width
+        self.stream = sys.stderr if stream is None else stream
+        self.start = time.monotonic()
+        self.last = 0.0
+        self.done = 0
+
+    def update(self, done: int) -> None:
+        self.done = done
+        now = time.monotonic()
+        if done < self.total and now - self.last < 0.1:
+            return
+        self.last = now
+        filled = int(self.width * done / self.total)
+        rate = done / max(now - self.start, 1e-9)
+        eta = (self.total - done) / rate if rate > 0 else float("inf")
+        self.stream.write(
+            f"\r{self.label}[{'#' * filled}{'.' * (self.width - filled)}] {done}/{self.total} "
+            f"{rate:.1f}/s ETA {eta:.0f}s "
+        )
+        self.stream.flush()
+
+    def close(self) -> None:
+        self.update(self.total if self.done >= self.total else self.done)
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def _skin(
+    g: Gaussians, rig: Rig, transforms: np.ndarray, *, method: str, device: str, rotate_sh: bool
+) -> Gaussians:
+    """Skin ``g`` with one (52, 4, 4) table through :mod:`splatrig.skinning`."""
+    try:
+        from .skinning import skin
+    except ImportError as e:
+        raise SplatrigError(f"splatrig.skinning is not available in this installation ({e})") from None
+    return skin(
+        g,
+        (rig.weight_indices, rig.weight_values),
+        transforms.astype(np.float32),
+        method=method,
+        device=device,
+        rotate_sh=rotate_sh,
+    )
+
+
+def _check_bones_file(path: Path, transforms: np.ndarray) -> None:
+    """Refuse to resume into a folder animated with other transforms."""
+    try:
+        with np.load(path) as old:
+            same = old["transforms"].shape == transforms.shape and np.allclose(
+                old["transforms"], transforms.astype(np.float32), atol=1e-5
+            )
+    except (OSError, KeyError, ValueError) as e:
+        raise SplatrigError(f"unreadable bone transforms from an earlier run ({e})", path) from None
+    if not same:
+        raise SplatrigError(
+            "this folder holds frames of a different animation (rig, clip or options changed); "
+            "use another output folder or resume=False",
+            path,
+        )
+
+
+def save_bones(path: Path, transforms: np.ndarray, fps: float, output_frame: str, source: str) -> None:
+    """Write ``bones.npz``: ``transforms`` (F, 52, 4, 4) f32, ``bone_names``, ``parents``,
+    ``fps``, ``output_frame`` and the clip ``source``."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(
+            f,
+            transforms=transforms.astype(np.float32),
+            bone_names=np.array(BONE_NAMES),
+            parents=PARENTS,
+            fps=np.float64(fps),
+            output_frame=np.array(output_frame),
+            source=np.array(source),
+        )
+
+
+def _remove_stale_temporaries(out_dir: Path) -> None:
+    """Delete temporary files a killed run left behind (never complete outputs)."""
+    for p in out_dir.glob(".frame_*.tmp"):
+        p.unlink(missing_ok=True)
+    for p in out_dir.glob(f".{BONES_FILE}.*.tmp"):
+        p.unlink(missing_ok=True)
+
+
+def write_frames(
+    out_dir: str | os.PathLike,
+    transforms: np.ndarray,
+    fps: float,
+    write: Callable[[int, Path], None],
+    *,
+    suffix: str,
+    output_frame: str,
+    source: str = "",
+    resume: bool = True,
+    progress: bool = True,
+) -> list[Path]:
+    """Shared driver: ``bones.npz`` first, then ``write(i, path)`` for each missing frame."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temporaries(out_dir)
+    bones = out_dir / BONES_FILE
+    if resume and bones.exists():
+        _check_bones_file(bones, transforms)
+    else:
+        save_bones(bones, transforms, fps, output_frame, source)
+    paths = [out_dir / (FRAME_PATTERN.format(i) + suffix) for i in range(len(transforms))]
+    if not resume:
+        for p in out_dir.glob("frame_*" + suffix):
+            if p not in paths:
+                p.unlink()
+    todo = [i for i, p in enumerate(paths) if not (resume and p.is_file() and p.stat().st_size > 0)]
+    bar = Progress(len(paths), f"{out_dir.name}: ") if progress else None
+    done = len(paths) - len(todo)
+    try:
+        for i in todo:
+            write(i, paths[i])
+            done += 1
+            if bar:
+                bar.update(done)
+    finally:
+        if bar:
+            bar.close()
+    return paths
+
+
+def animate(
+    gaussians: Gaussians,
+    rig: Rig,
+    clip: Clip,
+    out_dir: str | os.PathLike,
+    *,
+    start: int = 0,
+    stop: int | None = None,
+    stride: int = 1,
+    fps: float | None = None,
+    compact: bool = False,
+    method: str = "dqs",
+    device: str = "cpu",
+    output_frame: str = "canonical",
+    resume: bool = True,
+    progress: bool = True,
+) -> list[Path]:
+    """Write the skinned splats of every selected frame as ``out_dir/frame_NNNNN.ply``.
+
+    Args:
+        gaussians: the character's splats (the rig's input), N = ``rig.num_points``.
+        rig: its rig; clip: a motion retargeted to it (:func:`splatrig.retarget.retarget`).
+        start, stop, stride, fps: frame selection on the clip, after resampling to ``fps``.
+        compact: leave out the higher SH (and skip rotating it).
+        method: ``"dqs"`` (rigid, default) or ``"lbs"``; device: ``"cpu"`` or ``"cuda"``.
+        output_frame: ``"canonical"`` or ``"input"`` (see the module docstring).
+        resume: skip frames already written by an interrupted run of the same animation.
+
+    Returns:
+        The frame paths in order (existing and new).
+    """
+    if len(gaussians) != rig.num_points:
+        raise SplatrigError(
+            f"the rig has weights for {rig.num_points} points but the input has {len(gaussians)} splats",
+            rig.source or None,
+        )
+    clip = select_frames(clip, start=start, stop=stop, stride=stride, fps=fps)
+    transforms = frame_transforms(rig, clip, output_frame=output_frame)
+
+    def write(i: int, path: Path) -> None:
+        posed = _skin(gaussians, rig, transforms[i], method=method, device=device, rotate_sh=not compact)
+        save_ply(posed, path, compact=compact)
+
+    return write_frames(
+        out_dir,
+        transforms,
+        clip.fps,
+        write,
+        suffix=".ply",
+        output_frame=output_frame,
+        source=clip.source,
+        resume=resume,
+        progress=progress,
+    )
