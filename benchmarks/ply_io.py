@@ -1,0 +1,104 @@
+"""PLY export/import speed of a 1M-splat SH-degree-3 frame against the disk-bandwidth reference.
+
+The reference is ``np.ndarray.tofile`` / ``np.fromfile`` of an array with exactly the
+bytes of the frame's body (62 float32 per splat = 248 MB): what the disk and page cache
+allow with no conversion. Each timing is the best of ``--repeats`` runs, each into a
+fresh file name (old files removed first, so neither side pays for replacing one).
+``--fsync`` adds an ``fsync`` to both sides, so the figures include reaching the disk.
+
+    python benchmarks/ply_io.py [--splats 1048576] [--repeats 3] [--fsync] [--dir /tmp]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from splatrig.gaussians import Gaussians, load_ply, save_ply
+
+
+def _random_frame(n: int, rng: np.random.Generator) -> Gaussians:
+    f32 = np.float32
+    return Gaussians.from_arrays(
+        rng.normal(size=(n, 3)).astype(f32),
+        rotations=rng.normal(size=(n, 4)).astype(f32),
+        log_scales=rng.normal(-4.0, 1.0, size=(n, 3)).astype(f32),
+        opacity_logits=rng.normal(size=n).astype(f32),
+        sh_dc=rng.normal(size=(n, 3)).astype(f32),
+        sh_rest=rng.normal(0.0, 0.1, size=(n, 15, 3)).astype(f32),
+    )
+
+
+def _sync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _best(fn, repeats: int, before=None) -> float:
+    times = []
+    for _ in range(repeats):
+        if before is not None:
+            before()
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--splats", type=int, default=1 << 20)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--fsync", action="store_true", help="include fsync on both sides")
+    parser.add_argument("--dir", default=tempfile.gettempdir(), help="folder for the test files")
+    args = parser.parse_args()
+
+    g = _random_frame(args.splats, np.random.default_rng(0))
+    with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
+        ply, raw = Path(tmp) / "frame.ply", Path(tmp) / "frame.bin"
+        save_ply(g, ply)
+        body = np.fromfile(ply, dtype=np.uint8)[ply.stat().st_size - args.splats * 248 :].view(np.float32)
+        megabytes = body.nbytes / 1e6
+
+        def clear() -> None:
+            for p in (ply, raw):
+                p.unlink(missing_ok=True)
+
+        def write_ply() -> None:
+            save_ply(g, ply)
+            if args.fsync:
+                _sync(ply)
+
+        def write_raw() -> None:
+            body.tofile(raw)
+            if args.fsync:
+                _sync(raw)
+
+        t_save = _best(write_ply, args.repeats, clear)
+        t_tofile = _best(write_raw, args.repeats, clear)
+        save_ply(g, ply)
+        body.tofile(raw)
+        t_load = _best(lambda: load_ply(ply), args.repeats)
+        t_fromfile = _best(lambda: np.fromfile(raw, dtype=np.float32), args.repeats)
+
+    print(f"{args.splats} splats, SH degree 3, {megabytes:.1f} MB per frame, fsync={args.fsync}")
+    print(f"write: save_ply {t_save * 1e3:7.1f} ms ({megabytes / t_save:6.0f} MB/s)", end="  ")
+    print(
+        f"tofile {t_tofile * 1e3:7.1f} ms ({megabytes / t_tofile:6.0f} MB/s)  ratio {t_save / t_tofile:.2f}"
+    )
+    print(f"read:  load_ply {t_load * 1e3:7.1f} ms ({megabytes / t_load:6.0f} MB/s)", end="  ")
+    print(
+        f"fromfile {t_fromfile * 1e3:5.1f} ms ({megabytes / t_fromfile:6.0f} MB/s)  ratio {t_load / t_fromfile:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

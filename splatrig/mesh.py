@@ -1,0 +1,135 @@
+"""Triangle meshes as input: OBJ, GLB/glTF, VRM, PLY (anything trimesh reads), and
+:func:`load_input`, which tells splat PLYs from mesh files.
+
+A :class:`Mesh` is the whole file as one triangle soup in world space: scenes are
+flattened with their node transforms baked in. Skinned glTF/VRM meshes are placed as
+the glTF specification draws them in their bind pose (the skinned node's own transform
+is ignored; the placement comes from the skin, see
+:func:`splatrig.evaluation.gltf_skin.load_skinned`), which is not what a plain trimesh
+scene flattening does for files such as CesiumMan.
+"""
+
+from __future__ import annotations
+
+import base64
+import copy
+import io
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import SplatrigError
+from .gaussians import Gaussians, load_ply
+from .ply import read_header
+
+#: Vertex properties that only a 3DGS splat PLY has.
+SPLAT_PROPERTIES = ("opacity", "rot_0", "scale_0", "f_dc_0")
+_GLTF_TYPES = {".glb": "glb", ".vrm": "glb", ".gltf": "gltf"}
+
+
+@dataclass
+class Mesh:
+    """One triangle mesh in the file's frame and units.
+
+    Attributes:
+        vertices: (V, 3) float32 positions.
+        faces: (F, 3) int64 triangle vertex indices.
+        normals: (V, 3) float32 unit vertex normals (the file's, else area-weighted).
+        uv: (V, 2) float32 texture coordinates (OpenGL convention, v up), or ``None``.
+        source: the flattened ``trimesh.Trimesh`` (materials, textures, vertex colours),
+            for exporters; its vertices are ``vertices``.
+        path: the file it came from.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    uv: np.ndarray | None = None
+    source: Any = field(default=None, repr=False)
+    path: str = ""
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) float32 min and max corner."""
+        return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+
+
+def _bind_placed_gltf(path: Path) -> tuple[Any, str] | None:
+    """For a glTF-family file with skinned meshes, the file's JSON rewritten so that each
+    skinned mesh node is a scene root placed by its skin's bind pose, with every buffer
+    inlined (to load with trimesh as ``gltf``); ``None`` when nothing is skinned."""
+    from .evaluation.gltf_skin import GltfDocument, load_skinned
+
+    gl = GltfDocument(path)
+    doc = copy.deepcopy(gl.json)
+    nodes = doc.get("nodes", [])
+    scene = doc.get("scenes", [{}])[doc.get("scene", 0)]
+    reachable, stack = set(), list(scene.get("nodes", []))
+    while stack:
+        i = stack.pop()
+        if i not in reachable:
+            reachable.add(i)
+            stack.extend(nodes[i].get("children", []))
+    skinned = [i for i in sorted(reachable) if "skin" in nodes[i] and "mesh" in nodes[i]]
+    if not skinned:
+        return None
+    placement = load_skinned(path).mesh_to_world
+    for node in nodes:
+        if "children" in node:
+            node["children"] = [c for c in node["children"] if c not in skinned]
+    scene["nodes"] = [r for r in scene.get("nodes", []) if r not in skinned] + skinned
+    for i in skinned:
+        for key in ("translation", "rotation", "scale"):
+            nodes[i].pop(key, None)
+        nodes[i]["matrix"] = placement.T.ravel().tolist()  # glTF matrices are column-major
+    for buf, data in zip(doc.get("buffers", []), gl.buffers, strict=True):
+        buf["uri"] = "data:application/octet-stream;base64," + base64.b64encode(data).decode("ascii")
+    return io.BytesIO(json.dumps(doc).encode("utf-8")), "gltf"
+
+
+def load_mesh(path: str | os.PathLike) -> Mesh:
+    """Read a mesh file as one :class:`Mesh`; errors name ``path``."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise SplatrigError("no such file", path)
+    file_type = _GLTF_TYPES.get(path.suffix.lower())
+    try:
+        patched = _bind_placed_gltf(path) if file_type else None
+        source, kind = patched or (path, file_type)
+        resolver = trimesh.resolvers.FilePathResolver(path)
+        scene = trimesh.load_scene(source, file_type=kind, resolver=resolver, process=False)
+        mesh = scene.to_mesh() if len(scene.geometry) else None
+    except SplatrigError:
+        raise
+    except Exception as e:  # noqa: BLE001 (trimesh raises anything for a broken file)
+        raise SplatrigError(f"cannot read as a mesh ({type(e).__name__}: {e})", path) from None
+    if mesh is None or len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise SplatrigError("holds no triangles (empty, or a point cloud)", path)
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float32)
+    if not np.isfinite(vertices).all():
+        raise SplatrigError("has NaN or Inf vertex positions", path)
+    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    uv = getattr(mesh.visual, "uv", None)
+    uv = np.ascontiguousarray(uv, dtype=np.float32) if uv is not None and len(uv) == len(vertices) else None
+    normals = np.ascontiguousarray(mesh.vertex_normals, dtype=np.float32)
+    return Mesh(vertices, faces, normals, uv, mesh, os.fspath(path))
+
+
+def is_splat_ply(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a PLY whose vertices carry 3DGS properties (see
+    :data:`SPLAT_PROPERTIES`). A broken PLY header raises :class:`SplatrigError`."""
+    if Path(path).suffix.lower() != ".ply":
+        return False
+    vertex = read_header(path).element("vertex")
+    return vertex is not None and any(p.name in SPLAT_PROPERTIES for p in vertex.properties)
+
+
+def load_input(path: str | os.PathLike) -> Gaussians | Mesh:
+    """Splats for a 3DGS PLY, else a :class:`Mesh` (OBJ, GLB, glTF, VRM, mesh PLY, ...)."""
+    return load_ply(path) if is_splat_ply(path) else load_mesh(path)
