@@ -29,7 +29,7 @@ from .poses import ANIMATED, INPUT, REST, Pose, frame_pose, input_pose, posed_bo
 SETTLE_S = 0.3
 OWN, WEIGHT, DOMINANT = "own colour", "bone weight", "dominant bone"
 BONE_RGB = np.array([250, 250, 250], np.uint8)
-PICKED_RGB = np.array([255, 120, 0], np.uint8)
+PICKED_RGB = np.array([230, 0, 200], np.uint8)
 #: Splat opacity multiplier while the skeleton is shown (bones inside the body show through).
 XRAY_OPACITY = 0.25
 
@@ -347,7 +347,7 @@ class Viewer:
 
     @staticmethod
     def _bone_colors(picked: int) -> np.ndarray:
-        """(52, 2, 3) uint8 segment colours: dark bones, the picked one orange."""
+        """(52, 2, 3) uint8 segment colours: light bones, the picked one magenta."""
         c = np.tile(BONE_RGB, (len(BONE_NAMES), 2, 1))
         c[picked] = PICKED_RGB
         return c
