@@ -2,13 +2,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from motion_helpers import euler_matrix, template_motion
 
 from splatrig import quaternion as Q
 from splatrig.bvh import Motion, load_bvh
 from splatrig.errors import SplatrigError
 from splatrig.retarget import Clip, detect_name_map, retarget
 from splatrig.skeleton import BONE_INDEX, BONE_NAMES, PARENTS, TEMPLATE_HEADS
+from tests.motion_helpers import euler_matrix, template_motion
 
 MOTIONS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "motions"
 EYE = np.broadcast_to(np.eye(3), (52, 3, 3))
