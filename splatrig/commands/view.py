@@ -7,8 +7,6 @@ from pathlib import Path
 
 HELP = "open a character (splats or mesh), its skeleton, weights and animation in the browser"
 
-MESH_SUFFIXES = (".obj", ".glb", ".gltf", ".off", ".stl")
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="INPUT", help="3DGS .ply splats, or a mesh (.obj/.glb/.ply)")
@@ -33,19 +31,22 @@ def default_rig_path(input_path: Path) -> Path:
 
 
 def load_character(path: Path, device: str):
-    """A :class:`~splatrig.viewer.character.SplatCharacter` for 3DGS PLYs, else a mesh character."""
-    from splatrig.gaussians import load_ply
-    from splatrig.ply import read_header
+    """A :class:`~splatrig.viewer.character.SplatCharacter` for 3DGS PLYs, else a mesh character
+    (grey, or the file's own vertex colours)."""
+    import numpy as np
+
+    from splatrig.gaussians import Gaussians
+    from splatrig.mesh import load_input
     from splatrig.viewer.character import MeshCharacter, SplatCharacter
 
-    if path.suffix.lower() == ".ply":
-        vertex = read_header(path).element("vertex")
-        if vertex is not None and any(p.name == "opacity" for p in vertex.properties):
-            return SplatCharacter(load_ply(path), device=device)
-    from splatrig.mesh import load_mesh
-
-    mesh = load_mesh(path)
-    return MeshCharacter(mesh.vertices, mesh.faces, device=device)
+    loaded = load_input(path)
+    if isinstance(loaded, Gaussians):
+        return SplatCharacter(loaded, device=device)
+    visual = getattr(loaded.source, "visual", None)
+    colors = None
+    if getattr(visual, "kind", None) == "vertex" and len(visual.vertex_colors) == len(loaded.vertices):
+        colors = np.asarray(visual.vertex_colors[:, :3], dtype=np.float32) / 255
+    return MeshCharacter(loaded.vertices, loaded.faces, colors, device=device)
 
 
 def run(args: argparse.Namespace) -> int:
