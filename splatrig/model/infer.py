@@ -1,0 +1,233 @@
+"""Inference: rig any humanoid point set, splat set or mesh in any orientation, scale and offset.
+
+Pipeline (:meth:`Rigger.rig_points`): normalise (centroid, RMS radius) -> coarse stage in
+the PCA frame (rotation to the working frame, rough joints) -> orient splat normals
+away from the rough skeleton -> hand-focused resample (half the points in cubes around
+the hands) -> fine stage (bones, pose-to-rest) -> one refinement of the frame by the
+predicted hips rotation and a second fine pass -> blend weights of every query point in
+chunks -> conflict post-processing, top 4 -> :class:`~splatrig.rigfile.Rig` in the
+input's frame and units, with a rigid ``canonical_from_input`` (feet on y = 0, hips
+above the origin).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..rigfile import Rig
+from ..skeleton import PARENTS
+from .geometry import (
+    centre_and_scale,
+    hand_focus_indices,
+    orient_normals,
+    pca_frame,
+    rotation_from_6d,
+)
+from .network import BoneOutputs, RigModel
+from .postprocess import postprocess
+from .targets import HANDS
+from .weights_io import DEFAULT_WEIGHTS, load_weights
+
+MAX_SHAPE_POINTS = 32768
+QUERY_CHUNK = 32768
+
+
+@dataclass
+class ShapeInput:
+    """What the networks see (``points``, surface samples) and what gets weights (``queries``).
+
+    ``normals`` / ``query_normals`` may be None (unknown) or sign-ambiguous
+    (``oriented=False``, e.g. a splat's shortest axis), in which case they are
+    oriented outwards from the coarse skeleton.
+    """
+
+    points: np.ndarray  # (S, 3)
+    normals: np.ndarray | None  # (S, 3)
+    queries: np.ndarray  # (Q, 3)
+    query_normals: np.ndarray | None  # (Q, 3)
+    oriented: bool = True
+
+
+@dataclass
+class Prediction:
+    """Everything :meth:`Rigger.rig_points` found, in the input's frame."""
+
+    rig: Rig
+    rest_queries: np.ndarray  # (Q, 3) the query points moved to the rest pose (LBS)
+
+
+def _tensor(a: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
+    return None if a is None else torch.as_tensor(np.ascontiguousarray(a, dtype=np.float32), device=device)
+
+
+class Rigger:
+    """The loaded network on one device; call :meth:`rig_points` per shape."""
+
+    def __init__(
+        self,
+        weights: str | os.PathLike | list | None = None,
+        device: str | torch.device = "cpu",
+        model: RigModel | None = None,
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = (
+            model.to(self.device).eval()
+            if model is not None
+            else load_weights(weights or DEFAULT_WEIGHTS, self.device)[0]
+        )
+        self.amp = torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.device.type == "cuda")
+
+    @torch.no_grad()
+    def frame(
+        self, points: torch.Tensor, seed: int = 0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Coarse stage on (S, 3) shape points.
+
+        Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
+        bone heads (52, 3) in W.
+        """
+        gen = torch.Generator(device="cpu").manual_seed(seed)
+        centre, scale = centre_and_scale(points[None])
+        n = self.model.cfg.coarse.num_points
+        sub = torch.randperm(points.shape[0], generator=gen)[:n].to(points.device)
+        norm = (points[sub][None] - centre[:, None]) / scale[:, None, None]
+        pca = pca_frame(norm)
+        with self.amp:
+            heads_p, rot = self.model.coarse(norm @ pca)
+        m = rot[0] @ pca[0].transpose(0, 1)
+        return centre[0], scale[0], m, heads_p[0] @ rot[0].transpose(0, 1)
+
+    @torch.no_grad()
+    def fine(
+        self, pts_w: torch.Tensor, nrm_w: torch.Tensor | None, hands: torch.Tensor, seed: int = 0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Fine stage on (S, 3) working-frame points -> (latents, bone tokens, outputs (1, 52, 18))."""
+        gen = torch.Generator(device="cpu").manual_seed(seed + 1)
+        n = min(self.model.cfg.fine.num_points, pts_w.shape[0])
+        idx = hand_focus_indices(pts_w[None].cpu(), hands[None].cpu(), n, generator=gen)[0].to(pts_w.device)
+        with self.amp:
+            return self.model.fine(pts_w[idx][None], None if nrm_w is None else nrm_w[idx][None])
+
+    @torch.no_grad()
+    def weights(
+        self,
+        lat: torch.Tensor,
+        tokens: torch.Tensor,
+        bones: BoneOutputs,
+        queries: torch.Tensor,
+        normals: torch.Tensor | None,
+        chunk: int = QUERY_CHUNK,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Top-4 post-processed weights of (Q, 3) working-frame queries, ``chunk`` at a time."""
+        dec = self.model.fine.weights
+        with self.amp:
+            ctx = dec.context(lat, tokens)
+        idx, val = [], []
+        for lo in range(0, queries.shape[0], chunk):
+            q = queries[lo : lo + chunk][None]
+            nq = None if normals is None else normals[lo : lo + chunk][None]
+            with self.amp:
+                logits = dec(q, nq, bones.posed_heads, bones.posed_tails, ctx)
+            i, v = postprocess(logits[0].float().softmax(-1))
+            idx.append(i)
+            val.append(v)
+        return torch.cat(idx), torch.cat(val)
+
+    @torch.no_grad()
+    def rig_points(
+        self, shape: ShapeInput, seed: int = 0, refine: int = 1, chunk: int = QUERY_CHUNK
+    ) -> Prediction:
+        """Rig one shape; deterministic for a given ``seed``."""
+        dev = self.device
+        pts = _tensor(shape.points, dev)
+        nrm = _tensor(shape.normals, dev)
+        if pts.shape[0] > MAX_SHAPE_POINTS:
+            keep = torch.randperm(pts.shape[0], generator=torch.Generator().manual_seed(seed))[
+                :MAX_SHAPE_POINTS
+            ]
+            pts, nrm = pts[keep.to(dev)], None if nrm is None else nrm[keep.to(dev)]
+        centre, scale, m, rough = self.frame(pts, seed)
+
+        def to_w(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
+            return ((x - centre) / scale) @ rot.transpose(0, 1)
+
+        anchors = torch.cat([rough, 0.5 * (rough + rough[torch.as_tensor(PARENTS).clamp_min(0)])])
+        pts_w = to_w(pts, m)
+        nrm_w = None if nrm is None else nrm @ m.transpose(0, 1)
+        if nrm_w is not None and not shape.oriented:
+            nrm_w = orient_normals(pts_w, nrm_w, anchors)
+        hands = rough[list(HANDS)]
+        for it in range(refine + 1):
+            lat, tokens, out = self.fine(pts_w, nrm_w, hands, seed)
+            bones = BoneOutputs.from_raw(out.float())
+            if it == refine:
+                break
+            # The hips' predicted pose-to-rest rotation is the frame's residual error.
+            fix = rotation_from_6d(out[0, 0, 12:18].float())
+            m = fix @ m
+            pts_w, hands = (
+                pts_w @ fix.transpose(0, 1),
+                bones.posed_heads[0, list(HANDS)] @ fix.transpose(0, 1),
+            )
+            nrm_w = None if nrm_w is None else nrm_w @ fix.transpose(0, 1)
+            anchors = anchors @ fix.transpose(0, 1)
+
+        q = _tensor(shape.queries, dev)
+        q_w = to_w(q, m)
+        qn = _tensor(shape.query_normals, dev)
+        qn_w = None if qn is None else qn @ m.transpose(0, 1)
+        if qn_w is not None and not shape.oriented:
+            qn_w = torch.cat(
+                [
+                    orient_normals(q_w[lo : lo + chunk], qn_w[lo : lo + chunk], anchors)
+                    for lo in range(0, len(q_w), chunk)
+                ]
+            )
+        w_idx, w_val = self.weights(lat, tokens, bones, q_w, qn_w, chunk)
+        return self.assemble(centre, scale, m, bones, q_w, w_idx, w_val)
+
+    @staticmethod
+    def assemble(
+        centre: torch.Tensor,
+        scale: torch.Tensor,
+        m: torch.Tensor,
+        bones: BoneOutputs,
+        q_w: torch.Tensor,
+        w_idx: torch.Tensor,
+        w_val: torch.Tensor,
+    ) -> Prediction:
+        """Working-frame predictions -> a rig in the input's frame (float64 maths)."""
+        c, s, m = centre.double().cpu(), scale.double().cpu(), m.double().cpu()
+        ph, pt = bones.posed_heads[0].double().cpu(), bones.posed_tails[0].double().cpu()
+        rh = bones.rest_heads[0].double().cpu()
+        rot = bones.rotations[0].double().cpu()  # (52, 3, 3) posed W -> rest
+        idx, val = w_idx.cpu(), w_val.double().cpu()
+        qw = q_w.double().cpu()
+        # Rest position of each query (normalised units), blended over its top-4 bones.
+        moved = torch.einsum("nkij,nj->nki", rot[idx], qw) + (rh - torch.einsum("bij,bj->bi", rot, ph))[idx]
+        rest_w = (val[..., None] * moved).sum(1)
+        offset = -s * torch.stack([rh[0, 0], rest_w[:, 1].min(), rh[0, 2]])
+        canonical = torch.eye(4, dtype=torch.float64)
+        canonical[:3, :3] = m
+        canonical[:3, 3] = offset - m @ c
+        p2r = torch.zeros(52, 4, 4, dtype=torch.float64)
+        p2r[:, :3, :3] = rot @ m
+        p2r[:, :3, 3] = -(rot @ m @ c) - s * torch.einsum("bij,bj->bi", rot, ph) + s * rh + offset
+        p2r[:, 3, 3] = 1.0
+
+        def to_input(x: torch.Tensor) -> torch.Tensor:
+            return s * x @ m + c
+
+        rig = Rig(
+            heads=to_input(ph).float().numpy(),
+            tails=to_input(pt).float().numpy(),
+            pose_to_rest=p2r.float().numpy(),
+            weight_indices=idx.to(torch.int32).numpy(),
+            weight_values=val.float().numpy(),
+            canonical_from_input=canonical.float().numpy(),
+        )
+        return Prediction(rig=rig, rest_queries=(s * rest_w + offset).float().numpy())

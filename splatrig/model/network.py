@@ -1,0 +1,286 @@
+"""The two rigging networks.
+
+* :class:`CoarseNet` sees a shape in its PCA frame (any orientation) and predicts the
+  rotation to the canonical working frame plus rough bone heads (for the hand cubes).
+* :class:`FineNet` sees the shape in the canonical working frame and predicts, per bone,
+  posed head/tail, rest head/tail and the pose-to-rest rotation (structure-aware bone
+  decoder, next-child-bone prediction), then per-point blend weights conditioned on the
+  predicted skeleton (each point's offsets to the 52 bone segments, with the shape
+  latents and bone tokens as context).
+
+Frames (all in normalised units: centred on the input's centroid, divided by its RMS
+radius): *PCA* frame (:func:`geometry.pca_frame`), *working* frame ``W`` (the canonical
+axes, +Y up, facing +Z, left +X, of the character's posed hips), and the *rest* frame
+(the T-pose, which shares ``W``'s coordinates for points bound to the hips).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+from ..skeleton import LEVELS, NUM_BONES, NUM_LEVELS, PARENTS
+from .geometry import farthest_point_indices, gather_points, rotation_from_6d, segment_features
+from .layers import Block, FourierEncoding, NormalAttention
+
+#: Per-bone output layout of the fine bone decoder.
+POSED_HEAD, POSED_TAIL, REST_HEAD, REST_TAIL = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+ROT6D = slice(12, 18)
+BONE_OUT = 18
+#: What a bone token is told about its parent: posed head/tail, rest head/tail.
+PARENT_IN = 12
+_IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+
+
+@dataclass
+class StageConfig:
+    """Size of one stage."""
+
+    width: int = 256
+    heads: int = 8
+    latents: int = 256
+    encoder_layers: int = 4
+    decoder_layers: int = 3
+    num_points: int = 4096
+
+
+@dataclass
+class NetConfig:
+    """Both stages plus the weight decoder's width."""
+
+    coarse: StageConfig = field(
+        default_factory=lambda: StageConfig(
+            width=192, heads=6, latents=128, encoder_layers=3, decoder_layers=2, num_points=2048
+        )
+    )
+    fine: StageConfig = field(default_factory=StageConfig)
+    weight_width: int = 128
+    weight_heads: int = 4
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> NetConfig:
+        d = json.loads(text)
+        return cls(
+            coarse=StageConfig(**d["coarse"]),
+            fine=StageConfig(**d["fine"]),
+            weight_width=d["weight_width"],
+            weight_heads=d["weight_heads"],
+        )
+
+
+def ancestor_mask() -> torch.Tensor:
+    """(52, 52) bool: bone i may attend bone j iff j is i or one of its ancestors."""
+    mask = torch.eye(NUM_BONES, dtype=torch.bool)
+    for i in range(NUM_BONES):
+        p = int(PARENTS[i])
+        if p >= 0:
+            mask[i] |= mask[p]
+    return mask
+
+
+def parent_values(bone_out: torch.Tensor) -> torch.Tensor:
+    """(B, 52, >=12) per-bone outputs -> (B, 52, 12) each bone's parent's (zero for the root)."""
+    parents = torch.as_tensor(PARENTS, device=bone_out.device).clamp_min(0)
+    vals = bone_out[:, parents, :PARENT_IN]
+    vals[:, PARENTS < 0] = 0.0
+    return vals
+
+
+class ShapeEncoder(nn.Module):
+    """Points -> M latent tokens: FPS latents cross-attend all point embeddings, then a trunk."""
+
+    def __init__(self, cfg: StageConfig, use_normals: bool) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoding = FourierEncoding()
+        self.use_normals = use_normals
+        if use_normals:
+            self.embed = NormalAttention(cfg.width, cfg.heads, self.encoding)
+        else:
+            self.embed = nn.Linear(self.encoding.out_dim(3), cfg.width)
+        self.cross = Block(cfg.width, cfg.heads, cross=True, self_attn=False)
+        self.trunk = nn.ModuleList(Block(cfg.width, cfg.heads) for _ in range(cfg.encoder_layers))
+        self.norm = nn.LayerNorm(cfg.width)
+
+    def embed_points(self, points: torch.Tensor, normals: torch.Tensor | None) -> torch.Tensor:
+        """(B, N, 3) [+ normals (B, N, 3)] -> (B, N, C)."""
+        if self.use_normals:
+            return self.embed(points, torch.zeros_like(points) if normals is None else normals)
+        return self.embed(self.encoding(points))
+
+    def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, N, 3) -> (B, M, C) latents."""
+        tokens = self.embed_points(points, normals)
+        with torch.no_grad():
+            idx = farthest_point_indices(points.float(), self.cfg.latents)
+        lat = self.cross(gather_points(tokens, idx), ctx=tokens)
+        for blk in self.trunk:
+            lat = blk(lat)
+        return self.norm(lat)
+
+
+class CoarseNet(nn.Module):
+    """PCA-frame points -> (52 bone heads (B, 52, 3) in the PCA frame, rotation PCA->W (B, 3, 3))."""
+
+    def __init__(self, cfg: StageConfig) -> None:
+        super().__init__()
+        self.encoder = ShapeEncoder(cfg, use_normals=False)
+        self.query = nn.Parameter(torch.randn(NUM_BONES + 1, cfg.width) * 0.02)
+        self.blocks = nn.ModuleList(
+            Block(cfg.width, cfg.heads, cross=True) for _ in range(cfg.decoder_layers)
+        )
+        self.norm = nn.LayerNorm(cfg.width)
+        self.bone_head = nn.Linear(cfg.width, 3)
+        self.frame_head = nn.Linear(cfg.width, 6)
+
+    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lat = self.encoder(points)
+        x = self.query.expand(points.shape[0], -1, -1)
+        kvs = [blk.context(lat) for blk in self.blocks]
+        for blk, kv in zip(self.blocks, kvs, strict=True):
+            x = blk(x, kv=kv)
+        x = self.norm(x)
+        heads = self.bone_head(x[:, :NUM_BONES]).float()
+        frame = rotation_from_6d(self.frame_head(x[:, NUM_BONES]).float())
+        return heads, frame
+
+
+class BoneDecoder(nn.Module):
+    """Structure-aware decoder: 52 bone tokens, each attending only to its ancestors,
+    each told its parent's prediction; run level by level at inference."""
+
+    def __init__(self, cfg: StageConfig, encoding: FourierEncoding) -> None:
+        super().__init__()
+        self.encoding = encoding
+        self.query = nn.Parameter(torch.randn(NUM_BONES, cfg.width) * 0.02)
+        self.parent_embed = nn.Linear(encoding.out_dim(PARENT_IN), cfg.width)
+        self.blocks = nn.ModuleList(
+            Block(cfg.width, cfg.heads, cross=True) for _ in range(cfg.decoder_layers)
+        )
+        self.norm = nn.LayerNorm(cfg.width)
+        self.head = nn.Linear(cfg.width, BONE_OUT)
+        self.register_buffer("mask", ancestor_mask(), persistent=False)
+        self.register_buffer("bias", torch.tensor((0.0,) * 12 + _IDENTITY_6D), persistent=False)
+
+    def step(self, kvs: list, parents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One pass given parent values (B, 52, 12) -> tokens (B, 52, C), outputs (B, 52, 18)."""
+        x = self.query + self.parent_embed(self.encoding(parents))
+        for blk, kv in zip(self.blocks, kvs, strict=True):
+            x = blk(x, mask=self.mask, kv=kv)
+        x = self.norm(x)
+        return x, self.head(x).float() + self.bias
+
+    def forward(
+        self, latents: torch.Tensor, teacher: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latents (B, M, C) -> (tokens (B, 52, C), outputs (B, 52, 18)).
+
+        With ``teacher`` (B, 52, >=12) ground-truth bone values, one pass conditioned on
+        the true parents (training). Without, next-child-bone prediction: 11 passes, each
+        fixing the bones of one tree level from the already predicted parents.
+        """
+        kvs = [blk.context(latents) for blk in self.blocks]
+        if teacher is not None:
+            return self.step(kvs, parent_values(teacher))
+        b = latents.shape[0]
+        out = torch.zeros(b, NUM_BONES, BONE_OUT, device=latents.device)
+        levels = torch.as_tensor(LEVELS, device=latents.device)
+        for level in range(NUM_LEVELS):
+            tokens, step_out = self.step(kvs, parent_values(out).to(latents.dtype))
+            at = levels == level
+            out[:, at] = step_out[:, at]
+        return tokens, out
+
+
+class WeightDecoder(nn.Module):
+    """Per-point blend-weight logits from the point, its offsets to the predicted bone
+    segments, the shape latents and the bone tokens."""
+
+    def __init__(self, width: int, heads: int, ctx_width: int) -> None:
+        super().__init__()
+        self.encoding = FourierEncoding()
+        self.embed = NormalAttention(width, heads, self.encoding)
+        self.skeleton = nn.Linear(NUM_BONES * 5, width)
+        self.latent_block = Block(width, heads, cross=True, self_attn=False, ctx_dim=ctx_width)
+        self.bone_block = Block(width, heads, cross=True, self_attn=False, ctx_dim=ctx_width)
+        self.norm = nn.LayerNorm(width)
+        self.head = nn.Linear(width, NUM_BONES)
+        self.distance_gain = nn.Parameter(torch.tensor(10.0))
+
+    def context(self, latents: torch.Tensor, bone_tokens: torch.Tensor) -> tuple:
+        """Keys/values of both contexts, computed once per shape."""
+        return self.latent_block.context(latents), self.bone_block.context(bone_tokens)
+
+    def forward(
+        self,
+        points: torch.Tensor,
+        normals: torch.Tensor | None,
+        heads: torch.Tensor,
+        tails: torch.Tensor,
+        context: tuple,
+    ) -> torch.Tensor:
+        """(B, Q, 3) query points (+ normals) and posed segments (B, 52, 3) -> logits (B, Q, 52)."""
+        seg = segment_features(points.float(), heads.float(), tails.float())
+        h = self.embed(points, torch.zeros_like(points) if normals is None else normals)
+        h = h + self.skeleton(seg.flatten(-2).to(h.dtype))
+        h = self.latent_block(h, kv=context[0])
+        h = self.bone_block(h, kv=context[1])
+        return self.head(self.norm(h)).float() - self.distance_gain * seg[..., 3]
+
+
+class FineNet(nn.Module):
+    """Working-frame points (+ normals) -> bones, pose-to-rest rotations, blend weights."""
+
+    def __init__(self, cfg: StageConfig, weight_width: int, weight_heads: int) -> None:
+        super().__init__()
+        self.encoder = ShapeEncoder(cfg, use_normals=True)
+        self.bones = BoneDecoder(cfg, self.encoder.encoding)
+        self.weights = WeightDecoder(weight_width, weight_heads, cfg.width)
+
+    def forward(
+        self,
+        points: torch.Tensor,
+        normals: torch.Tensor | None,
+        teacher: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> (latents (B, M, C), bone tokens (B, 52, C), bone outputs (B, 52, 18))."""
+        lat = self.encoder(points, normals)
+        tokens, out = self.bones(lat, teacher)
+        return lat, tokens, out
+
+
+@dataclass
+class BoneOutputs:
+    """Decoded fine-stage bone predictions, working/rest frame, normalised units."""
+
+    posed_heads: torch.Tensor  # (B, 52, 3)
+    posed_tails: torch.Tensor
+    rest_heads: torch.Tensor
+    rest_tails: torch.Tensor
+    rotations: torch.Tensor  # (B, 52, 3, 3), posed W -> rest
+
+    @classmethod
+    def from_raw(cls, out: torch.Tensor) -> BoneOutputs:
+        return cls(
+            out[..., POSED_HEAD],
+            out[..., POSED_TAIL],
+            out[..., REST_HEAD],
+            out[..., REST_TAIL],
+            rotation_from_6d(out[..., ROT6D]),
+        )
+
+
+class RigModel(nn.Module):
+    """Both stages, as shipped in one weights file."""
+
+    def __init__(self, cfg: NetConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg or NetConfig()
+        self.coarse = CoarseNet(self.cfg.coarse)
+        self.fine = FineNet(self.cfg.fine, self.cfg.weight_width, self.cfg.weight_heads)

@@ -1,0 +1,154 @@
+"""Turn a synthetic-factory batch into network inputs and targets in normalised frames.
+
+The factory (:mod:`splatrig.factory.generator`) gives, per sample, posed points in a
+random input frame and the ground truth; here each sample is centred and scaled
+(:func:`geometry.centre_and_scale`), turned into the PCA frame for the coarse stage and
+into the working frame ``W`` (the rotation of the ground-truth hips pose-to-rest,
+optionally perturbed so the fine stage learns to correct the coarse stage) for the
+fine stage, and the hand-focused fine sample is drawn.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from ..skeleton import BONE_INDEX
+from .geometry import (
+    centre_and_scale,
+    gather_points,
+    hand_focus_indices,
+    pca_frame,
+    project_rotation,
+    rotation_to_6d,
+    small_rotation,
+)
+
+HANDS = (BONE_INDEX["LeftHand"], BONE_INDEX["RightHand"])
+
+
+@dataclass
+class Augment:
+    """Training perturbations (all off for validation)."""
+
+    frame_noise: float = 0.0  # max rotation (rad) of W away from the true hips frame
+    hand_jitter: float = 0.0  # std (normalised units) of the hand-cube centres
+    normal_noise: float = 0.0  # std added to unit normals before renormalising
+    normal_flip: float = 0.0  # share of normals flipped
+    normal_drop: float = 0.0  # share of samples with all normals removed (zero)
+
+
+TRAIN_AUGMENT = Augment(
+    frame_noise=0.25, hand_jitter=0.03, normal_noise=0.2, normal_flip=0.1, normal_drop=0.2
+)
+
+
+@dataclass
+class Targets:
+    """One batch of inputs and ground truth. Shapes: B samples, Nc coarse / N fine points."""
+
+    coarse_points: torch.Tensor  # (B, Nc, 3) PCA frame
+    coarse_rotation: torch.Tensor  # (B, 3, 3) PCA -> W
+    coarse_heads: torch.Tensor  # (B, 52, 3) PCA frame
+    points: torch.Tensor  # (B, N, 3) W frame
+    normals: torch.Tensor  # (B, N, 3) W frame, perturbed
+    bones: torch.Tensor  # (B, 52, 18): posed head/tail (W), rest head/tail (rest), rotation 6-D
+    rotations: torch.Tensor  # (B, 52, 3, 3) per-bone pose-to-rest rotation, posed W -> rest
+    weights: torch.Tensor  # (B, N, 52)
+    rest_points: torch.Tensor  # (B, N, 3) rest frame
+    height: torch.Tensor  # (B,) rest-pose height, normalised units
+
+
+def _rotate(x: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+    """(B, ..., 3) points by (B, 3, 3) rotations: ``r @ x``."""
+    shape = x.shape
+    return (x.reshape(shape[0], -1, 3) @ r.transpose(1, 2)).reshape(shape)
+
+
+def _perturb_normals(n: torch.Tensor, aug: Augment, gen: torch.Generator | None) -> torch.Tensor:
+    b, m, _ = n.shape
+    dev = n.device
+    if aug.normal_noise > 0:
+        n = F.normalize(n + aug.normal_noise * torch.randn(n.shape, device=dev, generator=gen), dim=-1)
+    if aug.normal_flip > 0:
+        flip = torch.rand(b, m, 1, device=dev, generator=gen) < aug.normal_flip
+        n = torch.where(flip, -n, n)
+    if aug.normal_drop > 0:
+        keep = torch.rand(b, 1, 1, device=dev, generator=gen) >= aug.normal_drop
+        n = n * keep
+    return n
+
+
+def make_targets(
+    sample: dict[str, torch.Tensor],
+    num_coarse: int,
+    num_fine: int,
+    aug: Augment | None = None,
+    generator: torch.Generator | None = None,
+) -> Targets:
+    """Factory batch -> :class:`Targets`.
+
+    ``sample`` holds ``points``/``normals`` (B, P, 3) uniform surface samples in the input
+    frame (P >= num_fine), ``weights`` (B, P, 52), posed ``heads``/``tails`` (B, 52, 3)
+    in the input frame, ``rest_heads``/``rest_tails`` (B, 52, 3) and ``rest_points``
+    (B, P, 3) in the canonical rest frame, and ``pose_to_rest`` (B, 52, 4, 4) mapping
+    the input frame to the rest frame per bone (a similarity).
+    """
+    aug = aug or Augment()
+    pts = sample["points"].float()
+    b, p, _ = pts.shape
+    dev = pts.device
+    centre, scale = centre_and_scale(pts)
+    norm = (pts - centre[:, None]) / scale[:, None, None]
+
+    # Coarse stage: a random subset in the PCA frame.
+    sub = torch.rand(b, p, device=dev, generator=generator).argsort(-1)[:, :num_coarse]
+    coarse = gather_points(norm, sub)
+    pca = pca_frame(coarse)
+    p2r = sample["pose_to_rest"].float()
+    lin = p2r[..., :3, :3]
+    bone_scale = torch.det(lin).abs().pow(1.0 / 3.0)  # (B, 52)
+    rot = project_rotation(lin)  # (B, 52, 3, 3)
+    hips = rot[:, 0]
+    heads_n = (sample["heads"].float() - centre[:, None]) / scale[:, None, None]
+    tails_n = (sample["tails"].float() - centre[:, None]) / scale[:, None, None]
+
+    # Fine stage: the working frame W, perturbed in training.
+    if aug.frame_noise > 0:
+        noise = small_rotation(b, aug.frame_noise, device=dev, generator=generator)
+    else:
+        noise = torch.eye(3, device=dev).expand(b, 3, 3)
+    w = noise @ hips
+    # Rest frame in normalised units: the hips pose-to-rest applied to the centroid is the origin.
+    rest_origin = (lin[:, 0] @ centre[:, :, None])[..., 0] + p2r[:, 0, :3, 3]
+    rest_scale = (bone_scale[:, 0] * scale)[:, None, None]
+
+    def to_rest(x: torch.Tensor) -> torch.Tensor:
+        return (x.float() - rest_origin[:, None]) / rest_scale
+
+    posed_heads, posed_tails = _rotate(heads_n, w), _rotate(tails_n, w)
+    hands = posed_heads[:, list(HANDS)]
+    if aug.hand_jitter > 0:
+        hands = hands + aug.hand_jitter * torch.randn(hands.shape, device=dev, generator=generator)
+    pts_w = _rotate(norm, w)
+    idx = hand_focus_indices(pts_w, hands, num_fine, generator=generator)
+    normals = _rotate(gather_points(sample["normals"].float(), idx), w)
+    rotations = rot @ hips.transpose(1, 2)[:, None] @ noise.transpose(1, 2)[:, None]
+    rest_heads, rest_tails = to_rest(sample["rest_heads"]), to_rest(sample["rest_tails"])
+    rest_all = to_rest(sample["rest_points"])
+    height = rest_all[..., 1].amax(-1) - rest_all[..., 1].amin(-1)
+    bones = torch.cat([posed_heads, posed_tails, rest_heads, rest_tails, rotation_to_6d(rotations)], dim=-1)
+    return Targets(
+        coarse_points=coarse @ pca,
+        coarse_rotation=hips @ pca,
+        coarse_heads=heads_n @ pca,
+        points=gather_points(pts_w, idx),
+        normals=_perturb_normals(normals, aug, generator),
+        bones=bones,
+        rotations=rotations,
+        weights=gather_points(sample["weights"].float(), idx),
+        rest_points=gather_points(rest_all, idx),
+        height=height,
+    )

@@ -1,0 +1,224 @@
+"""Train the rigging network on the synthetic factory (GPU, bf16, resumable, DDP-ready).
+
+Run on one GPU::
+
+    python -m splatrig.model.train --asset runs/factory_asset.safetensors --out runs/rig --budget-min 10
+
+or on several with ``torchrun --nproc_per_node=K -m splatrig.model.train ...`` (each
+rank draws its own batches; gradients are averaged by DDP). The learning-rate schedule
+(linear warm-up, cosine decay to 10 %) runs on *training time*, so a run split over
+several calls (``--stop-min``) follows one schedule of ``--budget-min`` minutes; it
+resumes from ``OUT/ckpt.pt`` (full state) or from ``--init`` fp32 shards (weights only).
+Every ``--val-every`` steps the held-out set (fixed seeds, never trained on) is scored
+and a row is appended to ``OUT/curve.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib
+import math
+import os
+import time
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from .losses import coarse_loss, fine_loss, metrics
+from .network import POSED_HEAD, POSED_TAIL, NetConfig, RigModel
+from .postprocess import densify, postprocess
+from .targets import TRAIN_AUGMENT, Augment, Targets, make_targets
+from .weights_io import load_weights, save_sharded, save_weights
+
+VAL_SEED = 10**9
+SKELETON_NOISE = 0.02  # std (normalised units) of the skeleton the weight decoder trains on
+
+
+class TrainStep(nn.Module):
+    """All losses of one batch in one forward (so DDP sees every parameter)."""
+
+    def __init__(self, model: RigModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, t: Targets) -> dict[str, torch.Tensor]:
+        heads, frame = self.model.coarse(t.coarse_points)
+        fine = self.model.fine
+        lat, tokens, out = fine(t.points, t.normals, teacher=t.bones)
+        noisy = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
+        ctx = fine.weights.context(lat, tokens)
+        logits = fine.weights(t.points, t.normals, noisy[..., POSED_HEAD], noisy[..., POSED_TAIL], ctx)
+        return {**coarse_loss(heads, frame, t), **fine_loss(out, logits, t)}
+
+
+@torch.no_grad()
+def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
+    """Free-running validation of both stages on one batch (fine stage in the true frame)."""
+    _, frame = model.coarse(t.coarse_points)
+    lat, tokens, out = model.fine(t.points, t.normals)
+    ctx = model.fine.weights.context(lat, tokens)
+    logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
+    w = densify(*postprocess(logits.softmax(-1)))
+    return metrics(frame, out, w, t)
+
+
+def lr_at(progress: float, base: float, warmup: float) -> float:
+    """Linear warm-up over the first ``warmup`` share of training, then cosine to 10 %."""
+    if progress < warmup:
+        return base * progress / warmup
+    x = min(1.0, (progress - warmup) / max(1e-9, 1 - warmup))
+    return base * (0.1 + 0.45 * (1 + math.cos(math.pi * x)))
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--asset", required=True, help="factory asset (safetensors)")
+    p.add_argument(
+        "--generator", default="splatrig.factory.generator:TorchGenerator", help="batch source, module:Class"
+    )
+    p.add_argument("--out", default="runs/rig", help="run folder (checkpoint, curve.csv)")
+    p.add_argument("--budget-min", type=float, default=10.0, help="total training minutes of the schedule")
+    p.add_argument("--stop-min", type=float, default=None, help="stop this call after so many minutes")
+    p.add_argument("--batch", type=int, default=32, help="samples per step per GPU")
+    p.add_argument(
+        "--pool", type=int, default=8192, help="factory points per sample (hand sample drawn from them)"
+    )
+    p.add_argument("--reuse", type=int, default=1, help="steps per generated batch (fresh augmentation each)")
+    p.add_argument("--lr", type=float, default=5e-4)
+    p.add_argument("--warmup", type=float, default=0.04, help="share of the budget")
+    p.add_argument("--val-every", type=int, default=250)
+    p.add_argument("--val-batches", type=int, default=4)
+    p.add_argument("--init", nargs="*", default=None, help="fp32 weight shards to start from")
+    p.add_argument("--export", default=None, help="write fp16 weights here at the end")
+    p.add_argument("--variety", default="", help="factory keyword arguments, k=v,k=v (floats)")
+    return p.parse_args(argv)
+
+
+def _variety(text: str) -> dict[str, float]:
+    return {k: float(v) for k, v in (kv.split("=") for kv in text.split(",") if kv)}
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    module, cls = args.generator.split(":")
+    generator_cls = getattr(importlib.import_module(module), cls)
+
+    ddp = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if ddp:
+        dist.init_process_group("nccl")
+    rank = dist.get_rank() if ddp else 0
+    world = dist.get_world_size() if ddp else 1
+    if torch.cuda.is_available():
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    else:
+        device = torch.device("cpu")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "ckpt.pt"
+
+    model = load_weights(args.init, device)[0].train() if args.init else RigModel(NetConfig()).to(device)
+    cfg = model.cfg
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
+    state = {"step": 0, "seconds": 0.0, "samples": 0}
+    if ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location=device, weights_only=True)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        state = ck["state"]
+    step_fn = TrainStep(model)
+    if ddp:
+        step_fn = nn.parallel.DistributedDataParallel(step_fn, device_ids=[device.index])
+    gen = generator_cls(args.asset, device)
+    variety = _variety(args.variety)
+    amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda")
+    nc, nf = cfg.coarse.num_points, cfg.fine.num_points
+
+    val_set = (
+        [
+            make_targets(gen.sample(args.batch, args.pool, seed=VAL_SEED + i, **variety), nc, nf, Augment())
+            for i in range(args.val_batches)
+        ]
+        if rank == 0
+        else []
+    )
+    curve = out_dir / "curve.csv"
+    fields = ["step", "samples", "minutes", "lr", "loss", "joint_pct", "rest_joint_pct", "weight_err",
+              "pose_to_rest_pct", "frame_deg", "samples_per_s"]  # fmt: skip
+
+    def validate(loss: float, rate: float, lr: float) -> None:
+        model.eval()
+        with amp:
+            rows = [evaluate(model, t) for t in val_set]
+        model.train()
+        m = {k: torch.cat([r[k] for r in rows]).float().mean().item() for k in rows[0]}
+        row = {"step": state["step"], "samples": state["samples"], "minutes": round(state["seconds"] / 60, 3),
+               "lr": f"{lr:.2e}", "loss": round(loss, 5), **{k: round(v, 4) for k, v in m.items()},
+               "samples_per_s": round(rate, 1)}  # fmt: skip
+        with open(curve, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            if f.tell() == 0:
+                writer.writeheader()
+            writer.writerow(row)
+        print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
+
+    def checkpoint() -> None:
+        if rank == 0:
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
+            save_sharded(model, out_dir / "model", notes=dict(state))
+
+    budget = args.budget_min * 60
+    stop = (args.stop_min or args.budget_min) * 60
+    call_start = time.time()
+    batch = None
+    losses = []
+    rate_t, rate_n = time.time(), 0
+    while state["seconds"] < budget and time.time() - call_start < stop:
+        t0 = time.time()
+        lr = lr_at(state["seconds"] / budget, args.lr, args.warmup)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        if state["step"] % args.reuse == 0:
+            batch = gen.sample(args.batch, args.pool, seed=state["step"] * world + rank, **variety)
+        t = make_targets(batch, nc, nf, TRAIN_AUGMENT)
+        with amp:
+            terms = step_fn(t)
+        loss = sum(terms.values())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        losses.append(loss.detach())
+        state["step"] += 1
+        state["samples"] += args.batch * world
+        rate_n += args.batch * world
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        state["seconds"] += time.time() - t0
+        if state["step"] % args.val_every == 0 and rank == 0:
+            rate = rate_n / (time.time() - rate_t)
+            mean_loss = torch.stack(losses).mean().item()
+            print("terms " + " ".join(f"{k}={v.item():.4f}" for k, v in terms.items()), flush=True)
+            validate(mean_loss, rate, lr)
+            losses.clear()
+            rate_t, rate_n = time.time(), 0
+        if state["step"] % (args.val_every * 4) == 0:
+            checkpoint()
+    if rank == 0:
+        rate = rate_n / max(1e-9, time.time() - rate_t)
+        validate(torch.stack(losses).mean().item() if losses else float("nan"), rate, lr)
+    checkpoint()
+    if args.export and rank == 0:
+        save_weights(model, args.export, notes={k: state[k] for k in state})
+    if ddp:
+        dist.destroy_process_group()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,226 @@
+"""The rigging network: geometry helpers, targets, decoders, post-processing, inference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from capsule_character import capsule_batch
+
+from splatrig.model import geometry as G
+from splatrig.model.infer import Rigger, ShapeInput
+from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
+from splatrig.model.losses import pose_to_rest_points
+from splatrig.model.network import NetConfig, RigModel, StageConfig
+from splatrig.model.postprocess import densify, postprocess
+from splatrig.model.targets import TRAIN_AUGMENT, make_targets
+from splatrig.model.weights_io import DEFAULT_WEIGHTS, load_weights, save_sharded, save_weights
+from splatrig.rigfile import Rig
+from splatrig.skeleton import BONE_NAMES, NUM_BONES, PARENTS, SIDE
+
+TINY = NetConfig(
+    coarse=StageConfig(width=32, heads=2, latents=16, encoder_layers=1, decoder_layers=1, num_points=256),
+    fine=StageConfig(width=32, heads=2, latents=16, encoder_layers=1, decoder_layers=2, num_points=256),
+    weight_width=16,
+    weight_heads=2,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_model() -> RigModel:
+    torch.manual_seed(0)
+    return RigModel(TINY).eval()
+
+
+@pytest.fixture(scope="module")
+def capsules() -> dict[str, torch.Tensor]:
+    return capsule_batch(2, 2048, seed=5)
+
+
+def test_pca_frame_turns_with_the_points():
+    pts = torch.randn(3, 500, 3) * torch.tensor([3.0, 2.0, 1.0]) + torch.randn(3, 500, 3).pow(2)
+    pts = pts - pts.mean(1, keepdim=True)
+    rot = G.random_rotation(3, torch.Generator().manual_seed(1))
+    frame = G.pca_frame(pts)
+    turned = G.pca_frame(pts @ rot.transpose(1, 2))
+    torch.testing.assert_close(turned, rot @ frame, atol=1e-4, rtol=0)
+    torch.testing.assert_close(torch.det(frame), torch.ones(3))
+
+
+def test_rotation_6d_round_trip_and_projection():
+    rot = G.random_rotation(8, torch.Generator().manual_seed(2))
+    torch.testing.assert_close(G.rotation_from_6d(G.rotation_to_6d(rot)), rot, atol=1e-5, rtol=0)
+    torch.testing.assert_close(G.project_rotation(2.5 * rot), rot, atol=1e-5, rtol=0)
+    angle = G.rotation_angle(G.small_rotation(100, 0.3))
+    assert angle.max() <= 0.3 + 1e-4 and angle.min() >= 0
+
+
+def test_segment_features_match_dense_sampling():
+    gen = torch.Generator().manual_seed(3)
+    pts = torch.randn(1, 40, 3, generator=gen)
+    heads, tails = torch.randn(1, 5, 3, generator=gen), torch.randn(1, 5, 3, generator=gen)
+    feat = G.segment_features(pts, heads, tails)
+    u = torch.linspace(0, 1, 20001)
+    dense = heads[0, :, None] + u[:, None] * (tails - heads)[0, :, None]  # (5, S, 3)
+    brute = (pts[0, :, None, None] - dense[None]).norm(dim=-1).min(-1).values  # (40, 5)
+    torch.testing.assert_close(feat[0, ..., 3], brute, atol=1e-3, rtol=0)
+    torch.testing.assert_close(feat[0, ..., :3].norm(dim=-1), feat[0, ..., 3], atol=1e-5, rtol=0)
+
+
+def test_hand_focus_puts_half_the_points_in_the_cubes():
+    gen = torch.Generator().manual_seed(4)
+    pts = torch.rand(1, 100000, 3, generator=gen)  # 800 per cube
+    hands = torch.tensor([[[0.2, 0.2, 0.2], [0.8, 0.8, 0.8]]])
+    idx = G.hand_focus_indices(pts, hands, 1000, cube_fraction=0.2, generator=gen)
+    sel = pts[0, idx[0]]
+    inside = ((sel[:, None] - hands[0, None]).abs() <= 0.1).all(-1).any(-1)
+    # Half are drawn inside the cubes; the uniform half adds about its volume share (1.6 %).
+    assert idx.shape == (1, 1000) and 0.5 <= inside.float().mean() <= 0.56
+
+
+def test_targets_reproduce_the_rest_pose(capsules):
+    """Ground-truth per-bone transforms, expressed in the working frame, move the posed
+    points onto the rest points (with and without the training frame noise)."""
+    for aug in (None, TRAIN_AUGMENT):
+        t = make_targets(capsules, 256, 1024, **({} if aug is None else {"aug": aug}))
+        rest = pose_to_rest_points(t.points, t.weights, t.rotations, t.bones[..., 0:3], t.bones[..., 6:9])
+        torch.testing.assert_close(rest, t.rest_points, atol=1e-4, rtol=0)
+        # The coarse target rotation maps the PCA-frame joints onto the working frame.
+        if aug is None:
+            torch.testing.assert_close(
+                t.coarse_heads @ t.coarse_rotation.transpose(1, 2), t.bones[..., :3], atol=1e-4, rtol=0
+            )
+    assert (t.height > 2.0).all()  # a body is about 3.5 RMS radii tall
+
+
+def test_bone_decoder_attends_only_to_ancestors(tiny_model):
+    """Level-by-level decoding equals one teacher-forced pass fed its own outputs, and a
+    bone's output does not change when a non-ancestor's parent input changes."""
+    lat = torch.randn(1, 16, 32)
+    with torch.no_grad():
+        _, free = tiny_model.fine.bones(lat)
+        _, forced = tiny_model.fine.bones(lat, teacher=free)
+        torch.testing.assert_close(forced, free, atol=1e-5, rtol=0)
+        poked = free.clone()
+        left_hand = BONE_NAMES.index("LeftHand")
+        poked[:, left_hand, :12] += 1.0  # changes the input of LeftHand's children only
+        _, out = tiny_model.fine.bones(lat, teacher=poked)
+    changed = (out - forced).abs().amax(-1)[0] > 1e-6
+    kids = [i for i in range(NUM_BONES) if PARENTS[i] == left_hand]
+    descendants = {i for i in range(NUM_BONES) if any(a in kids for a in _chain(i))}
+    assert set(np.nonzero(changed.numpy())[0]) <= descendants and changed[kids].all()
+
+
+def _chain(i: int) -> list[int]:
+    out = [i]
+    while PARENTS[out[-1]] >= 0:
+        out.append(int(PARENTS[out[-1]]))
+    return out
+
+
+def test_postprocess_invariants():
+    gen = torch.Generator().manual_seed(6)
+    w = torch.rand(3000, NUM_BONES, generator=gen).pow(6).softmax(-1)
+    w = (w + torch.rand(3000, NUM_BONES, generator=gen) * (torch.rand(3000, 1, generator=gen) < 0.5)).softmax(
+        -1
+    )
+    idx, val = postprocess(w)
+    dense = densify(idx, val)
+    torch.testing.assert_close(dense.sum(-1), torch.ones(3000))
+    assert ((dense > 0).sum(-1) <= 4).all() and (val >= 0).all()
+    dominant = w.argmax(-1)
+    assert (dense.argmax(-1) == dominant).all()
+    side = torch.as_tensor(SIDE)
+    conflict = (side[dominant][:, None] * side[None] < 0) & (dense > 0)
+    assert not conflict.any()
+    # A point dominated by a finger keeps no weight on the other fingers.
+    finger = BONE_NAMES.index("LeftHandIndex2")
+    w2 = torch.rand(50, NUM_BONES, generator=gen) * 0.5
+    w2[:, finger] = 1.0
+    others = [
+        i for i, n in enumerate(BONE_NAMES) if n.startswith("LeftHand") and n[8:-1] not in ("", "Index")
+    ]
+    kept = densify(*postprocess(w2 / w2.sum(-1, keepdim=True)))
+    assert not (kept[:, others] > 0).any() and (kept[:, finger] > 0).all()
+
+
+def test_chunked_weights_equal_unchunked(tiny_model, capsules):
+    rigger = Rigger(model=tiny_model)
+    shape = ShapeInput(capsules["points"][0].numpy(), capsules["normals"][0].numpy(),
+                       capsules["points"][0].numpy(), capsules["normals"][0].numpy())  # fmt: skip
+    whole = rigger.rig_points(shape, chunk=10**6).rig
+    parts = rigger.rig_points(shape, chunk=300).rig
+    np.testing.assert_allclose(parts.dense_weights(), whole.dense_weights(), atol=1e-5)
+    np.testing.assert_allclose(parts.heads, whole.heads, atol=1e-6)
+
+
+def test_canonical_frame_is_equivariant_to_a_similarity(tiny_model, capsules):
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][1]
+    rot = G.random_rotation(1, torch.Generator().manual_seed(7))[0]
+    moved = 2.7 * pts @ rot.T + torch.tensor([5.0, -3.0, 1.0])
+    c0, s0, m0, rough0 = rigger.frame(pts)
+    c1, s1, m1, rough1 = rigger.frame(moved)
+    torch.testing.assert_close(s1, 2.7 * s0, rtol=1e-5, atol=0)
+    torch.testing.assert_close(m1 @ rot, m0, atol=1e-4, rtol=0)
+    torch.testing.assert_close(rough1, rough0, atol=1e-4, rtol=0)
+
+
+def test_rig_of_a_capsule_character_is_valid_and_consistent(tiny_model, capsules):
+    pts = capsules["points"][0].numpy()
+    pred = Rigger(model=tiny_model).rig_points(ShapeInput(pts, None, pts, None))
+    rig = pred.rig
+    assert isinstance(rig, Rig) and rig.weight_indices.shape == (len(pts), 4)
+    rig.validate()
+    # canonical_from_input is rigid; every pose_to_rest is rigid.
+    lin = rig.canonical_from_input[:3, :3]
+    np.testing.assert_allclose(lin @ lin.T, np.eye(3), atol=1e-5)
+    np.testing.assert_allclose(rig.pose_to_rest[:, :3, :3] @ rig.pose_to_rest[:, :3, :3].transpose(0, 2, 1),
+                               np.broadcast_to(np.eye(3), (52, 3, 3)), atol=1e-5)  # fmt: skip
+    # The returned rest points are the rig's own pose_to_rest, blended by its weights.
+    moved = np.einsum("bij,nj->nbi", rig.pose_to_rest[:, :3, :3], pts) + rig.pose_to_rest[:, :3, 3]
+    rest = (rig.dense_weights()[..., None] * moved).sum(1)
+    np.testing.assert_allclose(pred.rest_queries, rest, atol=1e-4)
+    assert abs(pred.rest_queries[:, 1].min()) < 1e-4  # feet on the floor
+
+
+def test_inputs_from_splats_and_meshes():
+    from splatrig.gaussians import Gaussians
+
+    rng = np.random.default_rng(8)
+    n = 500
+    q = rng.normal(size=(n, 4))
+    log_scales = np.log(np.stack([np.full(n, 0.05), np.full(n, 0.002), np.full(n, 0.03)], 1))
+    g = Gaussians.from_arrays(rng.normal(size=(n, 3)), rotations=q, log_scales=log_scales)
+    g.opacity_logits[: n // 2] = -10.0
+    shape = shape_from_gaussians(g)
+    assert len(shape.points) == n - n // 2 and len(shape.queries) == n and not shape.oriented
+    from splatrig import quaternion
+
+    expect = quaternion.to_matrix(quaternion.normalize(q))[:, :, 1]  # the 0.002 axis
+    np.testing.assert_allclose(np.abs((splat_normals(g) * expect).sum(1)), 1.0, atol=1e-5)
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    mesh = shape_from_mesh(verts, faces, num_samples=400)
+    assert mesh.points.shape == (400, 3) and (mesh.points.min(0) >= -1e-6).all()
+    outward = ((mesh.points - verts.mean(0)) * mesh.normals).sum(1)
+    assert (outward > 0).all()
+
+
+def test_weights_round_trip(tmp_path, tiny_model):
+    save_weights(tiny_model, tmp_path / "w.safetensors", notes={"steps": 3})
+    model, notes = load_weights(tmp_path / "w.safetensors")
+    assert notes == {"steps": 3} and model.cfg == TINY
+    shards = save_sharded(tiny_model, tmp_path / "m", max_bytes=20_000)
+    assert len(shards) > 1
+    model2, _ = load_weights(shards)
+    for (k, a), (_, b) in zip(tiny_model.state_dict().items(), model2.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, msg=k)
+
+
+def test_shipped_weights_load_and_rig():
+    if not DEFAULT_WEIGHTS.exists():
+        pytest.skip(f"no shipped weights at {DEFAULT_WEIGHTS}")
+    assert DEFAULT_WEIGHTS.stat().st_size <= 40 << 20
+    model, notes = load_weights(DEFAULT_WEIGHTS)
+    assert sum(p.numel() for p in model.parameters()) > 1e6 and "step" in notes
