@@ -1,7 +1,19 @@
 """splatrig: rig and animate humanoid Gaussian-splat characters and meshes."""
 
 from .errors import SplatrigError
-from .gaussians import Gaussians
+from .gaussians import Gaussians, load_ply, save_ply
+from .mesh import Mesh, load_input, load_mesh
 from .rigfile import Rig, load_rig, save_rig
 
-__all__ = ["Gaussians", "Rig", "SplatrigError", "load_rig", "save_rig"]
+__all__ = [
+    "Gaussians",
+    "Mesh",
+    "Rig",
+    "SplatrigError",
+    "load_input",
+    "load_mesh",
+    "load_ply",
+    "load_rig",
+    "save_ply",
+    "save_rig",
+]
