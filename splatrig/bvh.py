@@ -29,6 +29,8 @@ from .errors import SplatrigError
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL_CHANNEL = {c.lower(): c for c in CHANNEL_NAMES}
 _AXIS = {"X": np.array([1.0, 0.0, 0.0]), "Y": np.array([0.0, 1.0, 0.0]), "Z": np.array([0.0, 0.0, 1.0])}
+#: Folder of the small CMU clips shipped with splatrig (see its CREDITS file).
+BUNDLED_MOTIONS = Path(__file__).resolve().parent / "data" / "motions"
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
 _MAX_DEPTH = 1000
 _MAX_JOINTS = 10_000
@@ -353,6 +355,15 @@ def load_bvh(path: str | os.PathLike) -> Motion:
     if "\x00" in text:
         raise SplatrigError("not a BVH file (binary data)", path)
     return parse_bvh(text, os.fspath(path))
+
+
+def bundled_motion(name: str) -> Path:
+    """Path of a bundled clip by short name (``"walk"``, ``"dance"``, ``"jump"``) or file name."""
+    clips = {p.stem.split("_")[-1]: p for p in sorted(BUNDLED_MOTIONS.glob("*.bvh"))}
+    path = clips.get(name) or BUNDLED_MOTIONS / name
+    if not path.is_file():
+        raise SplatrigError(f"no bundled motion {name!r} (have {sorted(clips)})")
+    return path
 
 
 def format_bvh(motion: Motion) -> str:

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from splatrig.bvh import format_bvh, load_bvh, parse_bvh
+from splatrig.bvh import bundled_motion, format_bvh, load_bvh, parse_bvh
 from splatrig.errors import SplatrigError
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -190,3 +190,14 @@ def test_makehuman_clips_load(name, joints, frames):
     # Z-up files: the head is far above the feet along Z.
     head = m.index("Head" if "Head" in m.names else "head")
     assert pos[0, head, 2] - pos[0].min(axis=0)[2] > 10
+
+
+@pytest.mark.parametrize("name", ["walk", "dance", "jump"])
+def test_bundled_clips_are_small_30fps_cmu(name):
+    path = bundled_motion(name)
+    assert path.stat().st_size < 300_000
+    m = load_bvh(path)
+    assert m.num_joints == 31 and round(m.fps) == 30 and m.num_frames > 60
+    assert "NSF EIA-0196217" in (path.parent / "CREDITS").read_text()
+    with pytest.raises(SplatrigError, match="no bundled motion"):
+        bundled_motion("moonwalk")
