@@ -1,0 +1,632 @@
+"""The GPU character factory: random rigged humanoids as labelled point sets, in plain torch.
+
+:class:`TorchGenerator` reads the asset of :mod:`splatrig.factory.export` and needs
+torch only (no anny, no warp); every step runs batched on the asset's device.
+
+Per sample: a random anny body (phenotype + local changes) in MakeHuman's A-pose →
+clothes / hair / shoes / hat fitted by the ``.mhclo`` recipe (:mod:`.mhclo`, hidden body
+faces removed, weights inherited) → the arms rotated into splatrig's T-pose rest
+(dual-quaternion skinning) → optional stylised proportions (per-bone axis scales about
+the bone heads, propagated down the tree) and accessories (a stick in a hand, a tail on
+the hips) → grounded (lowest point at y = 0, hips at x = z = 0) = the **rest**. Then a
+pose (T, A, joint-limited random, motion-capture bank) posed by dual-quaternion
+skinning, and a random global similarity into the **input** frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+
+import torch
+
+from ..skeleton import BONE_INDEX, BONE_NAMES, NUM_BONES, PARENTS, ancestors
+from .body import BodyModel, load_asset
+from .dualquat import (
+    align_rotation,
+    apply_dual,
+    blend_dual,
+    blend_dual_sparse,
+    dual_to_rigid,
+    quaternion_to_matrix,
+    rigid_to_dual,
+)
+from .export import DEFAULT_ASSET, PHENOTYPE_RANGE
+from .poses import sample_poses
+
+#: Proxy categories, one garment slot each (at most one item per slot per character).
+SLOTS = ("clothes", "shoes", "hair", "hat", "socks")
+#: ``part`` codes of the sampled points.
+PARTS = ("skin", "eye", *SLOTS, "stick", "tail")
+PART_INDEX = {name: i for i, name in enumerate(PARTS)}
+#: Sparse skin weights kept per vertex.
+WEIGHTS_PER_VERTEX = 8
+#: Bones whose points count as "near the hands" for hierarchical sampling.
+HAND_BONES = tuple(i for i, n in enumerate(BONE_NAMES) if "Hand" in n)
+#: The arm chain straightened along ±X for the T-pose rest (the fingers follow the hand).
+_T_CHAIN = ("Arm", "ForeArm", "Hand")
+
+
+@dataclass(frozen=True)
+class Variety:
+    """What :meth:`TorchGenerator.sample` varies, and how often (pass fields as keywords).
+
+    Attributes:
+        slot_share: probability of wearing an item of each proxy slot.
+        stick_share / tail_share: probability of a hand-held stick / a tail.
+        stylised_share: probability of stylised proportions; ``max_head_scale`` bounds
+            the head scale; ``asymmetric_share`` of the stylised ones scale sides apart.
+        pose_share: relative shares of T, A, random joint-limited and bank poses.
+        extrapolate_share: probability that muscle/weight/height/proportions leave 0..1.
+        child_share: probability of a child (age 0..0.5, big-head proportions).
+        local_changes: mean number of random anny local changes per body (values ±1).
+        upright_share / axis_share: global rotation about +Y only / an axis-aligned
+            frame change (e.g. Z-up) then a yaw; the rest are uniformly random rotations.
+        scale_range: global scale, log-uniform.
+        offset_std: global offset per axis, in units of the global scale (metres of rest).
+        hand_share: share of points sampled on the hands (the rest: uniform by area).
+    """
+
+    slot_share: dict[str, float] = field(
+        default_factory=lambda: {"clothes": 0.6, "shoes": 0.5, "hair": 0.6, "hat": 0.12, "socks": 0.1}
+    )
+    stick_share: float = 0.08
+    tail_share: float = 0.05
+    stylised_share: float = 0.3
+    max_head_scale: float = 2.5
+    asymmetric_share: float = 0.15
+    pose_share: dict[str, float] = field(
+        default_factory=lambda: {"t": 0.1, "a": 0.15, "random": 0.45, "bank": 0.3}
+    )
+    extrapolate_share: float = 0.25
+    child_share: float = 0.2
+    local_changes: float = 10.0
+    upright_share: float = 0.5
+    axis_share: float = 0.25
+    scale_range: tuple[float, float] = (0.2, 5.0)
+    offset_std: float = 1.0
+    hand_share: float = 0.0
+
+
+#: (bones, axes, low, high) groups of stylised scales; axes 3 = uniform.
+_STYLE_GROUPS = (
+    (("Head",), 3, 1.0, None),
+    (("Neck",), (1,), 0.8, 2.2),
+    (("UpLeg", "Leg"), (1,), 0.65, 1.35),
+    (("UpLeg", "Leg"), (0, 2), 0.8, 1.3),
+    (("Arm", "ForeArm"), (0,), 0.7, 1.4),
+    (("Arm", "ForeArm"), (1, 2), 0.8, 1.3),
+    (("Hips", "Spine", "Spine1", "Spine2"), (0, 2), 0.75, 1.45),
+    (("Spine", "Spine1", "Spine2"), (1,), 0.8, 1.25),
+    (("Hand",), 3, 0.8, 1.6),
+    (("Foot",), 3, 0.8, 1.4),
+)
+
+
+def _bones_named(suffixes: tuple[str, ...], side: str | None) -> list[int]:
+    """Bones named ``<side><suffix>`` (or ``<suffix>`` for centre ones), with hand/foot subtrees."""
+    out = []
+    for s in suffixes:
+        names = [s] if s in BONE_INDEX else [f"{side}{s}"]
+        for n in names:
+            b = BONE_INDEX[n]
+            out.append(b)
+            if s in ("Hand", "Foot"):
+                out += [i for i in range(NUM_BONES) if b in ancestors(i)]
+    return out
+
+
+def _cylinder(segments: int, rings: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unit tube along +Z (z in 0..1, radius 1) with end caps: (V, 3) vertices, (F, 3) faces."""
+    a = torch.arange(segments) * (2 * math.pi / segments)
+    z = torch.linspace(0, 1, rings)
+    ring = torch.stack([torch.cos(a), torch.sin(a)], -1)
+    verts = torch.cat([torch.cat([ring, torch.full((segments, 1), float(zz))], -1) for zz in z])
+    verts = torch.cat([verts, torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]])])
+    faces = []
+    for r in range(rings - 1):
+        for s in range(segments):
+            i0, i1 = r * segments + s, r * segments + (s + 1) % segments
+            faces += [[i0, i1, i1 + segments], [i0, i1 + segments, i0 + segments]]
+    c0, c1 = len(verts) - 2, len(verts) - 1
+    last = (rings - 1) * segments
+    for s in range(segments):
+        faces += [[c0, (s + 1) % segments, s], [c1, last + s, last + (s + 1) % segments]]
+    return verts, torch.tensor(faces)
+
+
+class TorchGenerator:
+    """Batched random characters with exact rig ground truth.
+
+    Args:
+        asset_path: the ``.safetensors`` of :func:`splatrig.factory.export.build_asset`.
+        device: torch device for everything (``"cuda"`` for training).
+    """
+
+    def __init__(self, asset_path: str | os.PathLike = DEFAULT_ASSET, device: torch.device | str = "cpu"):
+        self.device = torch.device(device)
+        t, labels = load_asset(asset_path, self.device)
+        self.body = BodyModel(t, labels)
+        dev = self.device
+        self.n_vertices = self.body.template.shape[0]
+        self.skin_faces = t["skin_faces"].long()
+        self.skin_part = t["skin_region"].long()
+        idx = t["weight_index"].long()
+        val = t["weight_value"].float()
+        order = val.argsort(dim=1, descending=True)
+        pad = WEIGHTS_PER_VERTEX - idx.shape[1]
+        self.body_widx = torch.cat([idx.gather(1, order), idx.new_zeros(idx.shape[0], pad)], 1)
+        self.body_wval = torch.cat([val.gather(1, order), val.new_zeros(val.shape[0], pad)], 1)
+        skin_vertices = torch.zeros(self.n_vertices, dtype=torch.bool, device=dev)
+        skin_vertices[self.skin_faces.flatten()] = True
+        self.body_valid = skin_vertices
+        dominant = self.body_widx[:, 0]
+        hand = torch.zeros(NUM_BONES, dtype=torch.bool, device=dev)
+        hand[list(HAND_BONES)] = True
+        self.skin_hand = hand[dominant[self.skin_faces[:, 0]]]
+        self.slots = self._build_slots(t, labels)
+        self.bank = t.get("pose_bank")
+        self.parents = PARENTS.tolist()
+        self.stick_verts, self.stick_faces = (x.to(dev) for x in _cylinder(8, 2))
+        self.tail_verts, self.tail_faces = (x.to(dev) for x in _cylinder(8, 6))
+        rot = []
+        for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
+            for signs in range(8):
+                m = torch.zeros(3, 3)
+                for r, c in enumerate(perm):
+                    m[r, c] = -1.0 if signs >> r & 1 else 1.0
+                if torch.det(m) > 0:
+                    rot.append(m)
+        self.axis_frames = torch.stack(rot).to(dev)  # (24, 3, 3)
+
+    # ----------------------------------------------------------------- asset set-up
+    def _build_slots(self, t: dict[str, torch.Tensor], labels: dict) -> dict[str, dict[str, torch.Tensor]]:
+        """Per slot, padded stacks over its items (item 0 = nothing worn)."""
+        slots: dict[str, dict[str, torch.Tensor]] = {}
+        n_skin = self.skin_faces.shape[0]
+        for slot in SLOTS:
+            items = [k for k, p in enumerate(labels["proxies"]) if p["category"] == slot]
+            p_max = max([t[f"proxy{k}.bind_index"].shape[0] for k in items], default=1)
+            f_max = max([t[f"proxy{k}.faces"].shape[0] for k in items], default=1)
+            n = len(items) + 1
+            s = {
+                "bind_index": torch.zeros(n, p_max, 3, dtype=torch.long, device=self.device),
+                "bind_weight": torch.zeros(n, p_max, 3, device=self.device),
+                "offset": torch.zeros(n, p_max, 3, device=self.device),
+                "scale_ref": torch.zeros(n, 3, 2, dtype=torch.long, device=self.device),
+                "scale_dist": torch.ones(n, 3, device=self.device),
+                "faces": torch.zeros(n, f_max, 3, dtype=torch.long, device=self.device),
+                "widx": torch.zeros(n, p_max, WEIGHTS_PER_VERTEX, dtype=torch.long, device=self.device),
+                "wval": torch.zeros(n, p_max, WEIGHTS_PER_VERTEX, device=self.device),
+                "valid": torch.zeros(n, p_max, dtype=torch.bool, device=self.device),
+                "hidden": torch.zeros(n, n_skin, dtype=torch.bool, device=self.device),
+            }
+            s["wval"][..., 0] = 1.0
+            for j, k in enumerate(items, 1):
+                p = t[f"proxy{k}.bind_index"].shape[0]
+                f = t[f"proxy{k}.faces"].shape[0]
+                s["bind_index"][j, :p] = t[f"proxy{k}.bind_index"].long()
+                s["bind_weight"][j, :p] = t[f"proxy{k}.bind_weight"].float()
+                s["offset"][j, :p] = t[f"proxy{k}.offset"].float()
+                s["scale_ref"][j] = t[f"proxy{k}.scale_ref"].long()
+                s["scale_dist"][j] = t[f"proxy{k}.scale_dist"].float()
+                s["faces"][j, :f] = t[f"proxy{k}.faces"].long()
+                s["widx"][j, :p] = t[f"proxy{k}.weight_index"].long()
+                s["wval"][j, :p] = t[f"proxy{k}.weight_value"].float()
+                s["valid"][j, :p] = True
+                s["hidden"][j, t[f"proxy{k}.hidden_faces"].long()] = True
+            s["names"] = [labels["proxies"][k]["name"] for k in items]  # type: ignore[assignment]
+            slots[slot] = s
+        return slots
+
+    @property
+    def proxy_names(self) -> dict[str, list[str]]:
+        """Item names of each slot (item index i in ``items`` is ``names[i - 1]``, 0 = none)."""
+        return {k: list(v["names"]) for k, v in self.slots.items()}
+
+    # ----------------------------------------------------------------- sampling helpers
+    def _phenotypes(self, b: int, g: torch.Generator, v: Variety) -> torch.Tensor:
+        dev = self.device
+        u = torch.rand(b, len(PHENOTYPE_RANGE), generator=g, device=dev)
+        labels = self.body.phenotype_labels
+        out = u.clone()
+        age = labels.index("age")
+        child = torch.rand(b, generator=g, device=dev) < v.child_share
+        out[:, age] = torch.where(child, 0.5 * u[:, age], 0.5 + 0.5 * u[:, age])
+        wide = torch.rand(b, 1, generator=g, device=dev) < v.extrapolate_share
+        for name in ("muscle", "weight", "height", "proportions"):
+            i = labels.index(name)
+            lo, hi = PHENOTYPE_RANGE[name]
+            out[:, i] = torch.where(wide[:, 0], lo + (hi - lo) * u[:, i], u[:, i])
+        return out
+
+    def _local_changes(self, b: int, g: torch.Generator, v: Variety) -> torch.Tensor:
+        n = len(self.body.local_labels)
+        on = torch.rand(b, n, generator=g, device=self.device) < min(1.0, v.local_changes / n)
+        return on * (2 * torch.rand(b, n, generator=g, device=self.device) - 1)
+
+    def _t_pose(
+        self, heads: torch.Tensor, tails: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A-pose bones -> (B, 52, 3, 3) world rotations A→T, T-pose heads and tails.
+
+        The arm, forearm and hand of each side are turned, in turn, by the smallest
+        rotation that points them along ±X; every other bone keeps its parent's rotation.
+        """
+        b = heads.shape[0]
+        eye = torch.eye(3, device=self.device).expand(b, 3, 3)
+        rot: list[torch.Tensor] = []
+        new_heads: list[torch.Tensor] = []
+        for i, name in enumerate(BONE_NAMES):
+            p = self.parents[i]
+            parent_rot = eye if p < 0 else rot[p]
+            if p < 0:
+                new_heads.append(heads[:, i])
+            else:
+                new_heads.append(new_heads[p] + (parent_rot @ (heads[:, i] - heads[:, p])[..., None])[..., 0])
+            side = name[:4] if name.startswith("Left") else name[:5]
+            if name.startswith(("Left", "Right")) and name[len(side) :] in _T_CHAIN:
+                d = (parent_rot @ (tails[:, i] - heads[:, i])[..., None])[..., 0]
+                d = d / d.norm(dim=-1, keepdim=True)
+                target = torch.zeros_like(d)
+                target[:, 0] = 1.0 if side == "Left" else -1.0
+                rot.append(align_rotation(d, target) @ parent_rot)
+            else:
+                rot.append(parent_rot)
+        r = torch.stack(rot, 1)
+        h = torch.stack(new_heads, 1)
+        t = h + (r @ (tails - heads)[..., None])[..., 0]
+        return r, h, t
+
+    def _style_scales(self, b: int, g: torch.Generator, v: Variety) -> torch.Tensor:
+        """(B, 52, 3) per-bone axis scales of the rest (ones for unstylised samples)."""
+        dev = self.device
+        scale = torch.ones(b, NUM_BONES, 3, device=dev)
+        styled = torch.rand(b, generator=g, device=dev) < v.stylised_share
+        asym = torch.rand(b, generator=g, device=dev) < v.asymmetric_share
+        for suffixes, axes, lo, hi in _STYLE_GROUPS:
+            hi = v.max_head_scale if hi is None else hi
+            on = styled & (torch.rand(b, generator=g, device=dev) < 0.5)
+            u = torch.rand(b, generator=g, device=dev)
+            u_right = torch.where(asym, torch.rand(b, generator=g, device=dev), u)
+            for side, uu in (("Left", u), ("Right", u_right)):
+                value = torch.where(on, lo + (hi - lo) * uu, torch.ones_like(uu))
+                cols = [0, 1, 2] if axes == 3 else list(axes)
+                for bone in set(_bones_named(suffixes, side)):
+                    for c in cols:
+                        scale[:, bone, c] = value
+        return scale
+
+    def _stylise(
+        self,
+        points: torch.Tensor,
+        widx: torch.Tensor,
+        wval: torch.Tensor,
+        heads: torch.Tensor,
+        tails: torch.Tensor,
+        scale: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per-bone scaling about the heads, offsets to children scaled by the parent's scale.
+
+        Bone b maps x to ``h'_b + s_b ⊙ (x - h_b)`` with ``h'_b = h'_p + s_p ⊙ (h_b - h_p)``;
+        vertices blend these affine maps with their skin weights.
+        """
+        new = [heads[:, 0]]
+        for i in range(1, NUM_BONES):
+            p = self.parents[i]
+            new.append(new[p] + scale[:, p] * (heads[:, i] - heads[:, p]))
+        h2 = torch.stack(new, 1)
+        offset = h2 - scale * heads  # (B, 52, 3)
+        bsz, n, k = widx.shape
+        flat = widx.reshape(bsz, n * k, 1).expand(-1, -1, 3)
+        s = (torch.gather(scale, 1, flat).reshape(bsz, n, k, 3) * wval[..., None]).sum(2)
+        o = (torch.gather(offset, 1, flat).reshape(bsz, n, k, 3) * wval[..., None]).sum(2)
+        return s * points + o, h2, h2 + scale * (tails - heads)
+
+    def _global(
+        self, b: int, g: torch.Generator, v: Variety
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, 3, 3) rotations, (B,) scales, (B, 3) offsets of the input frame."""
+        dev = self.device
+        yaw = 2 * math.pi * torch.rand(b, generator=g, device=dev)
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        z, o = torch.zeros_like(c), torch.ones_like(c)
+        r_yaw = torch.stack([c, z, s, z, o, z, -s, z, c], -1).reshape(b, 3, 3)
+        frame = self.axis_frames[torch.randint(0, 24, (b,), generator=g, device=dev)]
+        q = torch.randn(b, 4, generator=g, device=dev)
+        r_any = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
+        u = torch.rand(b, generator=g, device=dev)[:, None, None]
+        r = torch.where(
+            u < v.upright_share, r_yaw, torch.where(u < v.upright_share + v.axis_share, frame @ r_yaw, r_any)
+        )
+        lo, hi = (math.log(x) for x in v.scale_range)
+        scale = torch.exp(lo + (hi - lo) * torch.rand(b, generator=g, device=dev))
+        offset = v.offset_std * scale[:, None] * torch.randn(b, 3, generator=g, device=dev)
+        return r, scale, offset
+
+    def _fit_slot(
+        self, slot: dict[str, torch.Tensor], item: torch.Tensor, body: torch.Tensor
+    ) -> torch.Tensor:
+        """(B, P, 3) fitted vertices of each sample's item of one slot (A-pose rest)."""
+        bsz = body.shape[0]
+        ar = torch.arange(bsz, device=self.device)
+        ref = slot["scale_ref"][item]  # (B, 3, 2)
+        axes = torch.arange(3, device=self.device)
+        pa = body[ar[:, None], ref[..., 0], axes]  # (B, 3)
+        pb = body[ar[:, None], ref[..., 1], axes]
+        scale = (pa - pb).abs() / slot["scale_dist"][item]
+        bind = slot["bind_index"][item]  # (B, P, 3)
+        corners = body[ar[:, None, None], bind]  # (B, P, 3, 3)
+        fitted = (slot["bind_weight"][item][..., None] * corners).sum(2)
+        return fitted + slot["offset"][item] * scale[:, None]
+
+    # ----------------------------------------------------------------- the sample
+    def sample(self, batch_size: int, num_points: int, *, seed: int | None = None, **variety) -> dict:
+        """A batch of random characters (see the module docstring for the pipeline).
+
+        Args:
+            batch_size: B.
+            num_points: N surface samples per character.
+            seed: fixes every random choice (same seed, device and arguments → same batch).
+            **variety: overrides of :class:`Variety` fields.
+
+        Returns:
+            dict of tensors on the generator's device (float32 unless noted), B samples:
+
+            *Input frame* (posed, after the random global similarity):
+              ``points`` (B, N, 3) surface samples (area-uniform, then ``hand_share`` of
+              N on the hands); ``normals`` (B, N, 3) unit face normals; ``heads`` /
+              ``tails`` (B, 52, 3) posed bone ends.
+            *Canonical rest* (T-pose, +Y up, facing +Z, left = +X, metres, feet at y = 0,
+              hips head at x = z = 0; bone rest frames axis-aligned):
+              ``rest_points`` / ``rest_normals`` (B, N, 3); ``rest_heads`` / ``rest_tails``
+              (B, 52, 3); ``height`` (B,) rest height in metres.
+            *Labels*:
+              ``weights`` (B, N, 52) skin weights (sum 1) in ``BONE_NAMES`` order;
+              ``pose_to_rest`` (B, 52, 4, 4): maps an input-frame point moved by bone b to
+              its rest position (global similarity included); ``canonical_from_input``
+              (B, 4, 4): the similarity input → canonical (rotation, scale, offset);
+              ``pose_to_rest_dq`` (B, 52, 8): unit dual quaternions (w,x,y,z | w,x,y,z)
+              of the rigid canonical-posed → rest part, so that
+              ``pose_to_rest = matrix(pose_to_rest_dq) @ canonical_from_input``;
+              ``points_rest = DQS(weights, pose_to_rest_dq)(canonical_from_input · points)``
+              exactly; ``local_rotations`` (B, 52, 3, 3) the pose relative to the T-pose;
+              ``input_scale`` (B,) the global scale (input units per rest metre).
+            *Bookkeeping*: ``part`` (B, N) int64 index into :data:`PARTS`; ``items``
+              (B, 5) int64 worn item per slot of :data:`SLOTS` (0 = none); ``pose_kind``
+              (B,) int64 (0 T, 1 A, 2 random, 3 bank); ``stylised`` (B,) bool.
+        """
+        v = dataclasses.replace(Variety(), **variety)
+        dev = self.device
+        g = torch.Generator(device=dev)
+        if seed is None:
+            g.seed()
+        else:
+            g.manual_seed(int(seed))
+        b = batch_size
+
+        # Body and garments in the A-pose.
+        body = self.body.rest_vertices(self._phenotypes(b, g, v), self._local_changes(b, g, v))
+        heads_a, tails_a = self.body.bone_ends(body)
+        parts_v = [body]
+        widx = [self.body_widx.expand(b, -1, -1)]
+        wval = [self.body_wval.expand(b, -1, -1)]
+        valid = [self.body_valid.expand(b, -1)]
+        faces = [self.skin_faces.expand(b, -1, -1)]
+        face_part = [self.skin_part.expand(b, -1)]
+        hidden = torch.zeros(b, self.skin_faces.shape[0], dtype=torch.bool, device=dev)
+        items = []
+        base = self.n_vertices
+        for slot_name in SLOTS:
+            slot = self.slots[slot_name]
+            n_items = slot["valid"].shape[0] - 1
+            wear = torch.rand(b, generator=g, device=dev) < v.slot_share.get(slot_name, 0.0)
+            pick = torch.randint(1, max(n_items, 1) + 1, (b,), generator=g, device=dev)
+            item = torch.where(wear & (n_items > 0), pick, torch.zeros_like(pick))
+            items.append(item)
+            parts_v.append(self._fit_slot(slot, item, body))
+            widx.append(slot["widx"][item])
+            wval.append(slot["wval"][item])
+            valid.append(slot["valid"][item])
+            f = slot["faces"][item]
+            faces.append(f + base)
+            face_part.append(torch.full(f.shape[:2], PART_INDEX[slot_name], device=dev))
+            hidden |= slot["hidden"][item]
+            base += slot["valid"].shape[1]
+        verts = torch.cat(parts_v, 1)
+        widx_t = torch.cat(widx, 1)
+        wval_t = torch.cat(wval, 1)
+        valid_t = torch.cat(valid, 1)
+
+        # A-pose -> T-pose rest, then stylised proportions.
+        rot_at, heads, tails = self._t_pose(heads_a, tails_a)
+        dq_at = rigid_to_dual(rot_at, heads - (rot_at @ heads_a[..., None])[..., 0])
+        verts = apply_dual(blend_dual_sparse(widx_t, wval_t, dq_at), verts)
+        scale = self._style_scales(b, g, v)
+        verts, heads, tails = self._stylise(verts, widx_t, wval_t, heads, tails, scale)
+        stylised = (scale != 1).any(-1).any(-1)
+
+        # Accessories, rigid on a hand / the hips, built in the rest.
+        acc_v, acc_f, acc_w, acc_p = self._accessories(b, g, v, heads, tails, verts, valid_t)
+        for av, af, aw, ap in zip(acc_v, acc_f, acc_w, acc_p, strict=True):
+            faces.append(af + verts.shape[1])
+            face_part.append(torch.full(af.shape[:2], PART_INDEX[ap], device=dev))
+            verts = torch.cat([verts, av], 1)
+            widx_t = torch.cat([widx_t, aw[0]], 1)
+            wval_t = torch.cat([wval_t, aw[1]], 1)
+            valid_t = torch.cat([valid_t, aw[2]], 1)
+
+        # Ground the rest: lowest valid vertex at y = 0, hips head at x = z = 0.
+        big = torch.finfo(verts.dtype).max
+        floor = torch.where(valid_t, verts[..., 1], big).amin(1)
+        top = torch.where(valid_t, verts[..., 1], -big).amax(1)
+        shift = torch.stack([-heads[:, 0, 0], -floor, -heads[:, 0, 2]], -1)[:, None]
+        verts, heads, tails = verts + shift, heads + shift, tails + shift
+
+        # Surface samples in the rest.
+        faces_t = torch.cat(faces, 1)
+        part_t = torch.cat(face_part, 1)
+        ar = torch.arange(b, device=dev)[:, None]
+        tri = verts[ar[..., None], faces_t]  # (B, F, 3, 3)
+        cross = torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1)
+        area = 0.5 * cross.norm(dim=-1)
+        n_skin = self.skin_faces.shape[0]
+        area[:, :n_skin] = area[:, :n_skin] * ~hidden
+        n_hand = int(round(v.hand_share * num_points))
+        face_id = torch.multinomial(area, num_points - n_hand, replacement=True, generator=g)
+        if n_hand:
+            hand_area = area[:, :n_skin] * self.skin_hand
+            face_id = torch.cat(
+                [face_id, torch.multinomial(hand_area, n_hand, replacement=True, generator=g)], 1
+            )
+        r1 = torch.rand(b, num_points, 1, generator=g, device=dev).sqrt()
+        r2 = torch.rand(b, num_points, 1, generator=g, device=dev)
+        bary = torch.cat([1 - r1, r1 * (1 - r2), r1 * r2], -1)  # (B, N, 3)
+        pf = torch.gather(faces_t, 1, face_id[..., None].expand(-1, -1, 3))  # (B, N, 3)
+        corner = verts[ar[..., None], pf]  # (B, N, 3, 3)
+        rest_points = (bary[..., None] * corner).sum(2)
+        normal = torch.gather(cross, 1, face_id[..., None].expand(-1, -1, 3))
+        rest_normals = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-20)
+        weights = torch.zeros(b, num_points, NUM_BONES, device=dev)
+        weights.scatter_add_(
+            2,
+            widx_t[ar[..., None], pf].flatten(2),
+            (bary[..., None] * wval_t[ar[..., None], pf]).flatten(2),
+        )
+        weights = weights / weights.sum(-1, keepdim=True)
+
+        # Pose (dual-quaternion skinning), then the global similarity.
+        local, kind = sample_poses(b, g, dev, self.bank, v.pose_share)
+        world_rot, world_pos = self._forward_kinematics(heads, local)
+        skin_t = world_pos - (world_rot @ heads[..., None])[..., 0]
+        dq = rigid_to_dual(world_rot, skin_t)
+        point_dq = blend_dual(weights, dq, weights.argmax(-1))
+        posed = apply_dual(point_dq, rest_points)
+        point_rot, _ = dual_to_rigid(point_dq)
+        posed_normals = (point_rot @ rest_normals[..., None])[..., 0]
+        posed_tails = (world_rot @ (tails - heads)[..., None])[..., 0] + world_pos
+
+        g_rot, g_scale, g_off = self._global(b, g, v)
+
+        def to_input(x: torch.Tensor) -> torch.Tensor:
+            return g_scale[:, None, None] * (x @ g_rot.transpose(1, 2)) + g_off[:, None]
+
+        canonical_from_input = torch.zeros(b, 4, 4, device=dev)
+        canonical_from_input[:, :3, :3] = g_rot.transpose(1, 2) / g_scale[:, None, None]
+        canonical_from_input[:, :3, 3] = -(canonical_from_input[:, :3, :3] @ g_off[..., None])[..., 0]
+        canonical_from_input[:, 3, 3] = 1.0
+        inv_rot = world_rot.transpose(-1, -2)
+        inv_t = heads - (inv_rot @ world_pos[..., None])[..., 0]
+        rest_from_posed = torch.zeros(b, NUM_BONES, 4, 4, device=dev)
+        rest_from_posed[..., :3, :3] = inv_rot
+        rest_from_posed[..., :3, 3] = inv_t
+        rest_from_posed[..., 3, 3] = 1.0
+        return {
+            "points": to_input(posed),
+            "normals": posed_normals @ g_rot.transpose(1, 2),
+            "weights": weights,
+            "heads": to_input(world_pos),
+            "tails": to_input(posed_tails),
+            "rest_points": rest_points,
+            "rest_normals": rest_normals,
+            "rest_heads": heads,
+            "rest_tails": tails,
+            "pose_to_rest": rest_from_posed @ canonical_from_input[:, None],
+            "pose_to_rest_dq": rigid_to_dual(inv_rot, inv_t),
+            "canonical_from_input": canonical_from_input,
+            "local_rotations": local,
+            "input_scale": g_scale,
+            "height": top - floor,
+            "part": torch.gather(part_t, 1, face_id),
+            "items": torch.stack(items, 1),
+            "pose_kind": kind,
+            "stylised": stylised,
+        }
+
+    def _forward_kinematics(
+        self, heads: torch.Tensor, local: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Batched :func:`splatrig.skeleton.forward_kinematics`.
+
+        Returns (B, 52, 3, 3) world rotations and (B, 52, 3) posed heads.
+        """
+        rot: list[torch.Tensor] = []
+        pos: list[torch.Tensor] = []
+        for i in range(NUM_BONES):
+            p = self.parents[i]
+            if p < 0:
+                rot.append(local[:, i])
+                pos.append(heads[:, i])
+            else:
+                rot.append(rot[p] @ local[:, i])
+                pos.append(pos[p] + (rot[p] @ (heads[:, i] - heads[:, p])[..., None])[..., 0])
+        return torch.stack(rot, 1), torch.stack(pos, 1)
+
+    def _accessories(self, b, g, v, heads, tails, verts, valid):
+        """Stick in a hand and tail on the hips, per sample present or collapsed to a point.
+
+        Returns lists of (B, P, 3) vertices, (B, F, 3) faces (local indices), (index, value,
+        valid) weights, and part names.
+        """
+        dev = self.device
+        out_v, out_f, out_w, out_p = [], [], [], []
+        # Stick: along Z (front-back) under the palm of a random hand.
+        has = torch.rand(b, generator=g, device=dev) < v.stick_share
+        right = torch.rand(b, generator=g, device=dev) < 0.5
+        hand = torch.where(right, BONE_INDEX["RightHand"], BONE_INDEX["LeftHand"])
+        ar = torch.arange(b, device=dev)
+        knuckle = tails[ar, hand]
+        centre = heads[ar, hand] + 0.55 * (knuckle - heads[ar, hand])
+        length = 0.4 + 0.9 * torch.rand(b, generator=g, device=dev)
+        radius = 0.012 + 0.018 * torch.rand(b, generator=g, device=dev)
+        local = self.stick_verts.expand(b, -1, -1)
+        pts = (
+            torch.stack(
+                [
+                    radius[:, None] * local[..., 0],
+                    radius[:, None] * local[..., 1] - 0.035,
+                    length[:, None] * (local[..., 2] - 0.5),
+                ],
+                -1,
+            )
+            + centre[:, None]
+        )
+        pts = torch.where(has[:, None, None], pts, centre[:, None].expand_as(pts))
+        out_v.append(pts)
+        out_f.append(self.stick_faces.expand(b, -1, -1))
+        out_w.append(self._rigid_weights(hand, pts.shape[1], has))
+        out_p.append("stick")
+        # Tail: a tapered tube from the back of the pelvis, backwards and down.
+        has = torch.rand(b, generator=g, device=dev) < v.tail_share
+        hips = heads[:, BONE_INDEX["Hips"]]
+        back = torch.where(valid, verts[..., 2], torch.finfo(verts.dtype).max).amin(1)
+        start = torch.stack([hips[:, 0], hips[:, 1], back + 0.03], -1)
+        length = 0.3 + 0.6 * torch.rand(b, generator=g, device=dev)
+        r0 = 0.03 + 0.03 * torch.rand(b, generator=g, device=dev)
+        droop = 0.2 + 0.8 * torch.rand(b, generator=g, device=dev)
+        local = self.tail_verts.expand(b, -1, -1)
+        s = local[..., 2]
+        radius = r0[:, None] * (1 - 0.85 * s)
+        along = length[:, None] * s
+        pts = (
+            torch.stack(
+                [radius * local[..., 0], radius * local[..., 1] - droop[:, None] * along * s, -along], -1
+            )
+            + start[:, None]
+        )
+        pts = torch.where(has[:, None, None], pts, hips[:, None].expand_as(pts))
+        out_v.append(pts)
+        out_f.append(self.tail_faces.expand(b, -1, -1))
+        out_w.append(self._rigid_weights(torch.full_like(hand, BONE_INDEX["Hips"]), pts.shape[1], has))
+        out_p.append("tail")
+        return out_v, out_f, out_w, out_p
+
+    def _rigid_weights(self, bone: torch.Tensor, n: int, present: torch.Tensor):
+        b = bone.shape[0]
+        idx = torch.zeros(b, n, WEIGHTS_PER_VERTEX, dtype=torch.long, device=self.device)
+        idx[..., 0] = bone[:, None]
+        val = torch.zeros(b, n, WEIGHTS_PER_VERTEX, device=self.device)
+        val[..., 0] = 1.0
+        return idx, val, present[:, None].expand(b, n)
