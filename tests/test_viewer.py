@@ -155,7 +155,7 @@ def test_input_pose_splats_go_through_canonical_from_input():
     g, rig, _ = stick_character(per_bone=6)
     rig.canonical_from_input = np.diag([2.0, 2.0, 2.0, 1.0]).astype(np.float32)
     rig.canonical_from_input[:3, 3] = (1.0, 0.0, -1.0)
-    b = SplatCharacter(g).posed(input_pose(rig), None, np.arange(len(g)))
+    b = SplatCharacter(g).posed(input_pose(rig), None)
     np.testing.assert_allclose(b.centers, 2 * g.means + [1.0, 0.0, -1.0], atol=1e-5)
     np.testing.assert_allclose(b.covariances, 4 * g.covariances(), rtol=1e-5, atol=1e-9)
 

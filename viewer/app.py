@@ -77,7 +77,13 @@ class Viewer:
 
         self.character, self.rig, self.frames = character, rig, frames
         self._weights = None if rig is None else (rig.weight_indices, rig.weight_values)
+        # While playing: a fixed random subset of the splats (meshes need every vertex).
         self._fast_index = decimation(len(character), play_budget)
+        if isinstance(character, SplatCharacter) and len(self._fast_index) < len(character):
+            self._fast = character.thinned(self._fast_index)
+            self._fast_weights = None if rig is None else tuple(w[self._fast_index] for w in self._weights)
+        else:
+            self._fast, self._fast_weights = character, self._weights
         self._color_cache: dict[tuple[str, int], np.ndarray] = {}
         self._pose_cache: dict[tuple, object] = {}
         self._cond = threading.Condition()
@@ -85,6 +91,7 @@ class Viewer:
         self._state, self._version, self._changed_at = ViewState(opacity=opacity), 0, 0.0
         self._drawn: tuple[int, bool] = (-1, False)
         self._stop = threading.Event()
+        self._splats = None
 
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.host = host
@@ -160,7 +167,7 @@ class Viewer:
 
     def _input_points(self, pose: Pose) -> np.ndarray:
         if isinstance(self.character, SplatCharacter):
-            return self.character.posed(pose, None, np.arange(len(self.character))).centers
+            return self.character.posed(pose, None).centers
         return self.character.posed(pose, None)
 
     def _build_gui(self, fps: float, export: Callable[[Path], str] | None, default_out: str) -> None:
@@ -310,11 +317,10 @@ class Viewer:
     def _posed(self, pose: Pose, full: bool):
         key = (pose.key, full)
         if key not in self._pose_cache:
-            if isinstance(self.character, SplatCharacter):
-                index = np.arange(len(self.character)) if full else self._fast_index
-                value = self.character.posed(pose, self._weights, index)
-            else:
+            if full:
                 value = self.character.posed(pose, self._weights)
+            else:
+                value = self._fast.posed(pose, self._fast_weights)
             self._pose_cache = {k: v for k, v in self._pose_cache.items() if k[1] != full} | {key: value}
         return self._pose_cache[key]
 
@@ -327,7 +333,7 @@ class Viewer:
         if isinstance(self.character, SplatCharacter):
             index = slice(None) if full else self._fast_index
             b, alpha = posed, posed.opacities * np.float32(state.opacity)
-            if not hasattr(self, "_splats"):
+            if self._splats is None:
                 self._splats = self.server.scene.add_gaussian_splats(
                     "/character", b.centers, b.covariances, rgb[index], alpha
                 )

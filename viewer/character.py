@@ -48,40 +48,44 @@ def decimation(count: int, budget: int, seed: int = 0) -> np.ndarray:
 
 
 class SplatCharacter:
-    """A Gaussian-splat character: skinned with the rig's weights, drawn as splats."""
+    """A Gaussian-splat character: skinned with the rig's weights, drawn as splats.
+
+    Only the view-independent (degree-0) colour is drawn, so the higher SH bands are
+    dropped from the copy that is skinned for display; ``gaussians`` keeps them.
+    """
 
     kind = "splats"
 
-    def __init__(self, gaussians: Gaussians, device: str = "cpu") -> None:
+    def __init__(self, gaussians: Gaussians, device: str = "cpu", widen: float = 1.0) -> None:
         self.gaussians = gaussians
-        self.colors = gaussians.colors()
         self.device = device
+        self.widen = np.float32(widen)
+        self._shown = gaussians.copy_with(sh_rest=np.zeros((len(gaussians), 0, 3), np.float32))
+        self.colors = gaussians.colors()
         self._input = splat_buffers(gaussians)
 
     def __len__(self) -> int:
         return len(self.gaussians)
 
-    def posed(
-        self, pose: Pose, weights: tuple[np.ndarray, np.ndarray] | None, index: np.ndarray
-    ) -> SplatBuffers:
-        """The splats ``index`` in ``pose``; thinned sets are widened to keep the surface covered.
+    def thinned(self, index: np.ndarray) -> SplatCharacter:
+        """The splats ``index`` (n,) alone, each widened to keep the surface covered:
+        n of N splats cover n/N of the area, so σ grows by sqrt(N/n) (at most 2x)."""
+        widen = min(len(self) / max(len(index), 1), 4.0)
+        return SplatCharacter(self._shown.subset(index), self.device, widen)
 
-        ``weights`` are the rig's (N, k) top-k indices and values (needed unless
-        ``pose`` is the input pose).
-        """
+    def posed(self, pose: Pose, weights: tuple[np.ndarray, np.ndarray] | None) -> SplatBuffers:
+        """The splats in ``pose``; ``weights`` are the rig's (N, k) top-k indices and values
+        (needed unless ``pose`` is the input pose)."""
         if pose.transforms is None:
             b = self._input
-            b = SplatBuffers(b.centers[index], b.covariances[index], b.opacities[index])
         else:
             from splatrig.skinning import skin
 
-            sub = self.gaussians.subset(index)
-            skinned = skin(sub, (weights[0][index], weights[1][index]), pose.transforms, device=self.device)
+            skinned = skin(self._shown, weights, pose.transforms, device=self.device, rotate_sh=False)
             b = splat_buffers(skinned)
         b = displayed(b, pose.display)
-        if len(index) < len(self):
-            # n of N splats cover n/N of the area: widen each by sqrt(N/n), at most 2x.
-            b.covariances = b.covariances * np.float32(min(len(self) / max(len(index), 1), 4.0))
+        if self.widen != 1:
+            b.covariances = b.covariances * self.widen
         return b
 
 
