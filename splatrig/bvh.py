@@ -330,6 +330,8 @@ def parse_bvh(text: str, path: str = "") -> Motion:
         raise SplatrigError("malformed BVH: no MOTION section (not a BVH file, or truncated)", path)
     names, parents, offsets, channels, end_sites = _parse_hierarchy(_Tokens(head, path))
     n_channels = sum(len(c) for c in channels)
+    if n_channels == 0:
+        raise SplatrigError("malformed BVH: no joint has CHANNELS, so there is no motion", path)
     frames, frame_time = _parse_motion(tail, n_channels, path)
     return Motion(names, parents, offsets, channels, end_sites, frames, frame_time, path)
 

@@ -106,6 +106,7 @@ BROKEN = {
     "negative frame time": TINY.replace("Frame Time: 0.5", "Frame Time: -1"),
     "unbalanced braces": TINY.replace("  }\n  JOINT B", "  JOINT B"),
     "duplicate names": TINY.replace("JOINT B", "JOINT A"),
+    "no channels": "HIERARCHY\nROOT R\n{\n OFFSET 0 0 0\n}\nMOTION\nFrames: 999999999999\nFrame Time: 1\n",
     "not a bvh": "ply\nformat binary_little_endian 1.0\nend_header\n",
     "empty": "",
 }
