@@ -1,0 +1,201 @@
+"""The synthetic character factory: proxy fitting, weights, ground-truth transforms, skinning."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from splatrig import quaternion as Q
+from splatrig.factory import dualquat as DQ
+from splatrig.factory.export import DEFAULT_ASSET, build_asset
+from splatrig.factory.mhclo import Proxy, fit_proxy, inherit_weights, load_proxy, read_obj
+from splatrig.skeleton import BONE_INDEX
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+PROXIES = SHARED / "data" / "proxies"
+HAS_ANNY = importlib.util.find_spec("anny") is not None
+
+
+@pytest.fixture(scope="session")
+def asset(tmp_path_factory) -> Path:
+    """The generator asset: the default one if built, else built here from anny (~30 s)."""
+    if DEFAULT_ASSET.exists():
+        return DEFAULT_ASSET
+    if not HAS_ANNY:
+        pytest.skip("no factory asset and anny is not installed (pip install 'splatrig[factory]')")
+    path = tmp_path_factory.mktemp("factory") / "asset.safetensors"
+    return build_asset(path, proxies_dir=PROXIES if PROXIES.exists() else None, verbose=False)
+
+
+@pytest.fixture(scope="session")
+def gen(asset):
+    from splatrig.factory.generator import TorchGenerator
+
+    return TorchGenerator(asset, "cpu")
+
+
+@pytest.fixture(scope="session")
+def batch(gen):
+    return gen.sample(4, 1024, seed=3, stylised_share=0.5, stick_share=0.5, tail_share=0.5)
+
+
+def _base_body() -> np.ndarray:
+    """MakeHuman's base mesh (the body proxies are authored on) in canonical metres."""
+    import anny
+
+    vertices, _ = read_obj(Path(anny.__file__).parent / "data" / "mpfb2" / "3dobjs" / "base.obj")
+    return vertices / 10.0  # MakeHuman decimetres, +Y up, +Z front = canonical frame x 10
+
+
+@pytest.mark.skipif(not HAS_ANNY, reason="anny (MakeHuman base mesh) not installed")
+@pytest.mark.skipif(not PROXIES.exists(), reason=f"no proxies at {PROXIES}")
+@pytest.mark.parametrize("item", ["hat/fedora01/fedora.mhclo", "hair/short04/short04.mhclo"])
+def test_proxy_fitted_to_its_authoring_body_reproduces_its_obj(item):
+    proxy = load_proxy(PROXIES / item, 19158)
+    fitted = fit_proxy(proxy, _base_body())
+    assert np.abs(fitted - proxy.obj_vertices).max() < 1e-4  # 0.1 mm
+
+
+@pytest.mark.skipif(not PROXIES.exists(), reason=f"no proxies at {PROXIES}")
+def test_gpu_fitting_matches_reference_on_random_bodies(gen):
+    body = gen.body.rest_vertices(torch.rand(2, 6), torch.rand(2, len(gen.body.local_labels)) - 0.5)
+    for slot_name in ("clothes", "hair", "shoes"):
+        slot = gen.slots[slot_name]
+        item = torch.tensor([1, slot["valid"].shape[0] - 1])
+        fitted = gen._fit_slot(slot, item, body)
+        for i in range(2):
+            name = slot["names"][int(item[i]) - 1]
+            path = next(PROXIES.glob(f"{slot_name}/*/{name}.mhclo"), None) or next(
+                p for p in PROXIES.glob(f"{slot_name}/*/*.mhclo") if load_proxy(p, 19158).name == name
+            )
+            ref = fit_proxy(load_proxy(path, 19158), body[i].double().numpy())
+            n = len(ref)
+            assert np.abs(fitted[i, :n].numpy() - ref).max() < 1e-5
+
+
+def test_inherited_weights_drop_negative_terms_and_renormalise():
+    body_w = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.0, 0.5]])
+    proxy = Proxy(
+        name="t",
+        category="clothes",
+        bind_index=np.array([[0, 1, 2], [0, 0, 0]]),
+        bind_weight=np.array([[1.2, -0.4, 0.2], [1.0, 0.0, 0.0]]),
+        offset=np.zeros((2, 3)),
+        scale_ref=np.zeros((3, 2), dtype=np.int64),
+        scale_dist=np.ones(3),
+        faces=np.zeros((0, 3), dtype=np.int64),
+        delete_verts=np.zeros(0, dtype=np.int64),
+        obj_vertices=np.zeros((2, 3)),
+    )
+    w = inherit_weights(proxy, body_w)
+    # 1.2 * [1,0,0] + 0.2 * [.5,0,.5] = [1.3, 0, 0.1] -> / 1.4; the -0.4 term is dropped.
+    np.testing.assert_allclose(w[0], [1.3 / 1.4, 0.0, 0.1 / 1.4])
+    np.testing.assert_allclose(w[1], [1.0, 0.0, 0.0])
+
+
+def test_sample_weights_are_normalised(batch, gen):
+    w = batch["weights"]
+    assert (w >= 0).all()
+    torch.testing.assert_close(w.sum(-1), torch.ones(w.shape[:2]))
+    # Vertex weights of the body itself are normalised too.
+    torch.testing.assert_close(gen.body_wval.sum(-1), torch.ones(gen.body_wval.shape[0]), atol=2e-3, rtol=0)
+
+
+def _apply(m: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    return (m[..., :3, :3] @ p[..., None])[..., 0] + m[..., :3, 3]
+
+
+def test_pose_to_rest_maps_posed_bones_onto_rest_bones(batch):
+    scale = batch["input_scale"][:, None]
+    for end in ("heads", "tails"):
+        err = (_apply(batch["pose_to_rest"], batch[end]) - batch[f"rest_{end}"]).norm(dim=-1)
+        assert err.max() < 1e-5 * (1 + scale.max())
+    # The dual-quaternion part composed with canonical_from_input is the same transform.
+    dq = batch["pose_to_rest_dq"].double().numpy()
+    mats = Q.dual_to_matrix(dq) @ batch["canonical_from_input"][:, None].double().numpy()
+    np.testing.assert_allclose(mats, batch["pose_to_rest"].double().numpy(), atol=1e-4)
+
+
+def _reference_dqs(weights: np.ndarray, dq: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Per-point numpy dual-quaternion skinning (pivot = heaviest bone)."""
+    out = np.zeros_like(points)
+    for n in range(len(points)):
+        pivot = dq[weights[n].argmax(), :4]
+        sign = np.where(dq[:, :4] @ pivot < 0, -1.0, 1.0)
+        b = (weights[n] * sign) @ dq
+        b = b / np.linalg.norm(b[:4])
+        m = Q.dual_to_matrix(b)
+        out[n] = m[:3, :3] @ points[n] + m[:3, 3]
+    return out
+
+
+def test_posed_to_rest_skinning_round_trip(batch):
+    i = 1
+    w = batch["weights"][i].double().numpy()
+    cfi = batch["canonical_from_input"][i].double().numpy()
+    posed = batch["points"][i].double().numpy() @ cfi[:3, :3].T + cfi[:3, 3]
+    back = _reference_dqs(w, batch["pose_to_rest_dq"][i].double().numpy(), posed)
+    np.testing.assert_allclose(back, batch["rest_points"][i].double().numpy(), atol=2e-5)
+    # And forward: rest -> posed with the inverse (conjugate) dual quaternions.
+    fwd = _reference_dqs(
+        w, Q.conjugate(batch["pose_to_rest_dq"][i].double().numpy().reshape(-1, 2, 4)).reshape(-1, 8), back
+    )
+    np.testing.assert_allclose(fwd, posed, atol=2e-5)
+
+
+def test_rest_is_a_grounded_t_pose(gen):
+    s = gen.sample(3, 256, seed=0, stylised_share=0.0, stick_share=0.0, tail_share=0.0)
+    h, t = s["rest_heads"], s["rest_tails"]
+    for side, sign in (("Left", 1.0), ("Right", -1.0)):
+        for bone in ("Arm", "ForeArm", "Hand"):
+            b = BONE_INDEX[side + bone]
+            d = torch.nn.functional.normalize(t[:, b] - h[:, b], dim=-1)
+            torch.testing.assert_close(d, torch.tensor([sign, 0.0, 0.0]).expand_as(d), atol=1e-5, rtol=0)
+    assert (h[:, BONE_INDEX["Head"], 1] > h[:, BONE_INDEX["Hips"], 1]).all()
+    assert (s["rest_points"][..., 1].amin(1) >= -1e-6).all()
+    assert (h[:, BONE_INDEX["LeftArm"], 0] > 0).all() and (s["rest_points"][..., 2].mean(1).abs() < 0.1).all()
+
+
+def test_same_seed_same_batch(gen):
+    a = gen.sample(2, 128, seed=11)
+    b = gen.sample(2, 128, seed=11)
+    for k in ("points", "weights", "pose_to_rest"):
+        torch.testing.assert_close(a[k], b[k])
+
+
+def test_torch_rotations_match_numpy_reference():
+    g = torch.Generator().manual_seed(0)
+    rv = torch.randn(64, 3, generator=g, dtype=torch.float64) * 2
+    r = DQ.axis_angle_to_matrix(rv)
+    q = DQ.matrix_to_quaternion(r)
+    np.testing.assert_allclose(q.numpy(), Q.from_matrix(r.numpy()), atol=1e-9)
+    angle = rv.norm(dim=-1).numpy()
+    np.testing.assert_allclose(Q.to_matrix(Q.from_axis_angle(rv.numpy(), angle)), r.numpy(), atol=1e-9)
+    t = torch.randn(64, 3, generator=g, dtype=torch.float64)
+    m = np.zeros((64, 4, 4))
+    m[:, :3, :3], m[:, :3, 3], m[:, 3, 3] = r.numpy(), t.numpy(), 1
+    dq = DQ.rigid_to_dual(r, t)
+    np.testing.assert_allclose(dq.numpy(), Q.dual_from_matrix(m), atol=1e-9)
+
+
+@pytest.mark.skipif(not HAS_ANNY, reason="anny not installed")
+def test_torch_body_matches_anny(gen):
+    import anny
+
+    from splatrig.factory.export import anny_to_canonical
+
+    model = anny.Anny(rig="mixamo", topology="makehuman", local_changes="all", extrapolate_phenotypes=True)
+    pheno = {"gender": 0.2, "age": 0.35, "muscle": 1.1, "weight": -0.2, "height": 0.8, "proportions": 0.4}
+    local = {"measure-upperarm-length-incr": 0.7, "hip-scale-horiz-incr": -0.5}
+    out = model(phenotype_kwargs=pheno, local_changes_kwargs=local)
+    ref = anny_to_canonical(out["rest_vertices"][0].double()).float()
+    labels = gen.body.local_labels
+    lc = torch.zeros(1, len(labels))
+    for k, val in local.items():
+        lc[0, labels.index(k)] = val
+    mine = gen.body.rest_vertices(torch.tensor([[pheno[k] for k in gen.body.phenotype_labels]]), lc)[0]
+    assert (mine - ref).norm(dim=-1).max() < 1e-3  # PCA truncation + fp16 storage
