@@ -14,6 +14,16 @@ __all__ = [
     "load_mesh",
     "load_ply",
     "load_rig",
+    "rig",
     "save_ply",
     "save_rig",
 ]
+
+
+def __getattr__(name: str):
+    # splatrig.rig pulls in the network (torch) only when first used.
+    if name == "rig":
+        from .model.infer import rig
+
+        return rig
+    raise AttributeError(f"module 'splatrig' has no attribute {name!r}")
