@@ -32,6 +32,7 @@ import numpy as np
 from .atomic import atomic_path
 from .errors import SplatrigError
 from .gaussians import Gaussians, save_ply
+from .mesh import Mesh
 from .retarget import Clip
 from .rigfile import Rig
 from .skeleton import BONE_NAMES, PARENTS, skinning_transforms
@@ -94,21 +95,12 @@ class Progress:
 
 
 def _skin(
-    g: Gaussians, rig: Rig, transforms: np.ndarray, *, method: str, device: str, rotate_sh: bool
+    g: Gaussians, weights: object, transforms: np.ndarray, *, method: str, device: str, rotate_sh: bool
 ) -> Gaussians:
-    """Skin ``g`` with one (52, 4, 4) table through :mod:`splatrig.skinning`."""
-    try:
-        from .skinning import skin
-    except ImportError as e:
-        raise SplatrigError(f"splatrig.skinning is not available in this installation ({e})") from None
-    return skin(
-        g,
-        (rig.weight_indices, rig.weight_values),
-        transforms.astype(np.float32),
-        method=method,
-        device=device,
-        rotate_sh=rotate_sh,
-    )
+    """Skin ``g`` with one (52, 4, 4) table through :func:`splatrig.skinning.skin`."""
+    from .skinning import skin
+
+    return skin(g, weights, transforms.astype(np.float32), method=method, device=device, rotate_sh=rotate_sh)
 
 
 def _check_bones_file(path: Path, transforms: np.ndarray) -> None:
@@ -228,11 +220,14 @@ def animate(
             f"the rig has weights for {rig.num_points} points but the input has {len(gaussians)} splats",
             rig.source or None,
         )
+    from .skinning import as_weights
+
     clip = select_frames(clip, start=start, stop=stop, stride=stride, fps=fps)
     transforms = frame_transforms(rig, clip, output_frame=output_frame)
+    weights = as_weights((rig.weight_indices, rig.weight_values))
 
     def write(i: int, path: Path) -> None:
-        posed = _skin(gaussians, rig, transforms[i], method=method, device=device, rotate_sh=not compact)
+        posed = _skin(gaussians, weights, transforms[i], method=method, device=device, rotate_sh=not compact)
         save_ply(posed, path, compact=compact)
 
     return write_frames(
@@ -241,6 +236,70 @@ def animate(
         clip.fps,
         write,
         suffix=".ply",
+        output_frame=output_frame,
+        source=clip.source,
+        resume=resume,
+        progress=progress,
+    )
+
+
+def animate_mesh(
+    mesh: Mesh,
+    rig: Rig,
+    clip: Clip,
+    out_dir: str | os.PathLike,
+    *,
+    start: int = 0,
+    stop: int | None = None,
+    stride: int = 1,
+    fps: float | None = None,
+    method: str = "dqs",
+    device: str = "cpu",
+    output_frame: str = "canonical",
+    file_type: str = "ply",
+    resume: bool = True,
+    progress: bool = True,
+) -> list[Path]:
+    """Write the skinned mesh of every selected frame as ``out_dir/frame_NNNNN.<file_type>``.
+
+    Same frame selection, transforms, ``bones.npz`` and resume rules as :func:`animate`;
+    each frame holds the posed vertices, skinned normals and the faces (``"ply"`` or
+    ``"obj"``, written by trimesh).
+    """
+    import trimesh
+
+    from .skinning import as_weights, skin_points
+
+    if len(mesh.vertices) != rig.num_points:
+        raise SplatrigError(
+            f"the rig has weights for {rig.num_points} points but the mesh has {len(mesh.vertices)} vertices",
+            mesh.path or None,
+        )
+    if file_type not in ("ply", "obj"):
+        raise SplatrigError(f"mesh frames are written as 'ply' or 'obj', not {file_type!r}")
+    clip = select_frames(clip, start=start, stop=stop, stride=stride, fps=fps)
+    transforms = frame_transforms(rig, clip, output_frame=output_frame)
+    weights = as_weights((rig.weight_indices, rig.weight_values))
+
+    def write(i: int, path: Path) -> None:
+        points, normals = skin_points(
+            mesh.vertices,
+            weights,
+            transforms[i].astype(np.float32),
+            normals=mesh.normals,
+            method=method,
+            device=device,
+        )
+        posed = trimesh.Trimesh(points, mesh.faces, vertex_normals=normals, process=False)
+        with atomic_path(path, protect=(mesh.path,) if mesh.path else ()) as tmp:
+            posed.export(tmp, file_type=file_type)
+
+    return write_frames(
+        out_dir,
+        transforms,
+        clip.fps,
+        write,
+        suffix="." + file_type,
         output_frame=output_frame,
         source=clip.source,
         resume=resume,

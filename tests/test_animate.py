@@ -1,4 +1,3 @@
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -10,32 +9,11 @@ from splatrig.bvh import format_bvh
 from splatrig.cli import main
 from splatrig.errors import SplatrigError
 from splatrig.gaussians import Gaussians, load_ply, save_ply
+from splatrig.mesh import Mesh
 from splatrig.retarget import retarget
 from splatrig.rigfile import Rig, save_rig
 from splatrig.skeleton import BONE_INDEX, NUM_BONES, TEMPLATE_HEADS, TEMPLATE_TAILS
 from tests.motion_helpers import euler_matrix, template_motion
-
-HAVE_SKINNING = importlib.util.find_spec("splatrig.skinning") is not None
-
-
-def _reference_skin(g, rig, transforms, *, method, device, rotate_sh):
-    """Stand-in for splatrig.skinning until it lands: the numpy DQS reference."""
-    out = reference.dqs_splats(
-        g.means, g.rotations, g.sh_rest, rig.weight_indices, rig.weight_values, transforms[None]
-    )
-    return g.copy_with(
-        means=out["means"][0].astype(np.float32),
-        rotations=out["rotations"][0].astype(np.float32),
-        sh_rest=(out["sh_rest"][0] if rotate_sh else g.sh_rest).astype(np.float32),
-    )
-
-
-@pytest.fixture
-def skin(monkeypatch):
-    """The real skinning module when present, otherwise the numpy reference."""
-    if not HAVE_SKINNING:
-        monkeypatch.setattr(A, "_skin", _reference_skin)
-    return A._skin
 
 
 def _rig(n: int, seed: int = 0, pose_to_rest: np.ndarray | None = None) -> Rig:
@@ -103,7 +81,7 @@ def test_frame_transforms_apply_pose_to_rest_and_output_frame():
         A.frame_transforms(rig, clip, output_frame="world")
 
 
-def test_tpose_frame_reproduces_rest_splats(tmp_path, skin):
+def test_tpose_frame_reproduces_rest_splats(tmp_path):
     g = _splats(300)
     src = tmp_path / "char.ply"
     save_ply(g, src)
@@ -129,7 +107,7 @@ def test_tpose_frame_reproduces_rest_splats(tmp_path, skin):
         assert list(bones["bone_names"])[:2] == ["Hips", "Spine"]
 
 
-def test_compact_drops_higher_sh(tmp_path, skin):
+def test_compact_drops_higher_sh(tmp_path):
     g = _splats(50)
     clip = retarget(template_motion(1))
     paths = A.animate(g, _rig(50), clip, tmp_path, compact=True, progress=False)
@@ -148,7 +126,7 @@ def _count_calls(monkeypatch):
     return calls
 
 
-def test_resume_skips_complete_frames(tmp_path, skin, monkeypatch, capsys):
+def test_resume_skips_complete_frames(tmp_path, monkeypatch, capsys):
     g, rig = _splats(80), _rig(80)
     clip = retarget(template_motion(4, euler={"Spine": np.linspace(0, 30, 12).reshape(4, 3)}))
     out = tmp_path / "out"
@@ -168,7 +146,7 @@ def test_resume_skips_complete_frames(tmp_path, skin, monkeypatch, capsys):
     assert sorted(p.name for p in out.glob("frame_*.ply")) == [p.name for p in fewer]
 
 
-def test_interrupted_write_leaves_complete_frames_only(tmp_path, skin, monkeypatch):
+def test_interrupted_write_leaves_complete_frames_only(tmp_path, monkeypatch):
     import splatrig.gaussians as G
 
     g, rig = _splats(64), _rig(64)
@@ -216,7 +194,7 @@ def _cli_setup(tmp_path: Path, names: list[str]) -> tuple[Path, Path]:
     return folder, clip
 
 
-def test_cli_single_input(tmp_path, skin):
+def test_cli_single_input(tmp_path):
     folder, clip = _cli_setup(tmp_path, ["hero"])
     out = tmp_path / "frames"
     rc = main(
@@ -236,7 +214,7 @@ def test_cli_single_input(tmp_path, skin):
     assert sorted(p.name for p in out.glob("*.ply")) == [f"frame_0000{i}.ply" for i in range(3)]
 
 
-def test_cli_batch_continues_past_failures(tmp_path, skin, capsys):
+def test_cli_batch_continues_past_failures(tmp_path, capsys):
     folder, clip = _cli_setup(tmp_path, ["a", "b"])
     (folder / "broken.ply").write_bytes(b"not a ply at all")
     out = tmp_path / "frames"
@@ -256,3 +234,57 @@ def test_cli_reports_bad_motion_cleanly(tmp_path, capsys):
     bad.write_text("HIERARCHY\nROOT x\n{")
     rc = main(["animate", "--motion", str(bad), "--out", str(tmp_path / "o"), str(folder / "a.ply")])
     assert rc == 2 and "bad.bvh" in capsys.readouterr().err
+
+
+def test_frames_match_the_numpy_dqs_reference(tmp_path):
+    g, rig = _splats(120, seed=3), _rig(120, seed=3)
+    angles = np.random.default_rng(2).uniform(-70, 70, (3, 3))
+    clip = retarget(template_motion(3, euler={"Spine1": angles, "RightForeArm": angles[::-1]}))
+    paths = A.animate(g, rig, clip, tmp_path, progress=False)
+    t = A.frame_transforms(rig, clip)
+    want = reference.dqs_splats(
+        means=g.means,
+        rotations=g.rotations,
+        log_scales=g.log_scales,
+        sh_rest=g.sh_rest,
+        indices=rig.weight_indices,
+        values=rig.weight_values,
+        transforms=t,
+    )
+    for f, p in enumerate(paths):
+        got = load_ply(p)
+        np.testing.assert_allclose(got.means, want["means"][f], atol=2e-5)
+        np.testing.assert_allclose(got.rotations, want["rotations"][f], atol=2e-5)
+        np.testing.assert_allclose(got.sh_rest, want["sh_rest"][f], atol=2e-4)
+        np.testing.assert_array_equal(got.log_scales, g.log_scales)
+
+
+def test_animate_mesh_frames(tmp_path):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    box.apply_translation(TEMPLATE_HEADS[BONE_INDEX["LeftForeArm"]])
+    mesh = Mesh(
+        box.vertices.astype(np.float32),
+        box.faces,
+        box.vertex_normals.astype(np.float32),
+        path=str(tmp_path / "box.obj"),
+    )
+    rig = _rig(len(mesh.vertices))
+    arm = np.zeros((2, 3))
+    arm[1, 0] = 60
+    clip = retarget(template_motion(2, euler={"LeftArm": arm}))
+    paths = A.animate_mesh(mesh, rig, clip, tmp_path / "out", progress=False)
+    assert [p.name for p in paths] == ["frame_00000.ply", "frame_00001.ply"]
+    first = trimesh.load(paths[0], process=False)
+    np.testing.assert_allclose(first.vertices, mesh.vertices, atol=1e-6)
+    np.testing.assert_array_equal(first.faces, mesh.faces)
+    t = A.frame_transforms(rig, clip)
+    want, _ = reference.dqs_points(
+        points=mesh.vertices,
+        normals=mesh.normals,
+        indices=rig.weight_indices,
+        values=rig.weight_values,
+        transforms=t,
+    )
+    np.testing.assert_allclose(trimesh.load(paths[1], process=False).vertices, want[1], atol=2e-5)

@@ -8,13 +8,15 @@ import sys
 import types
 from pathlib import Path
 
-HELP = "animate rigged splats (a file, folder or glob) with a BVH clip into frame_NNNNN.ply files"
+HELP = "animate rigged splats or meshes (a file, folder or glob) with a BVH clip into numbered frames"
 
 RIG_SUFFIX = ".rig.safetensors"
+#: Inputs picked from a folder: 3DGS (or mesh) PLYs and mesh files.
+INPUT_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".vrm")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", metavar="INPUT", help="3DGS PLY, a folder of them, or a quoted glob")
+    p.add_argument("input", metavar="INPUT", help="3DGS PLY or mesh, a folder of them, or a quoted glob")
     p.add_argument("--motion", required=True, metavar="CLIP.bvh", help="BVH motion clip")
     p.add_argument(
         "--out", required=True, metavar="DIR", help="output folder (one sub-folder per input in batch use)"
@@ -44,17 +46,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--align", choices=("auto", "tpose", "bones"), default="auto", help="reference-pose alignment"
     )
+    p.add_argument(
+        "--mesh-format", choices=("ply", "obj"), default="ply", help="frame file type for mesh inputs"
+    )
     p.add_argument("--no-resume", action="store_true", help="rewrite frames already present")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def expand_inputs(spec: str) -> list[Path]:
-    """A file, a folder (its ``*.ply``) or a glob -> sorted input paths."""
+    """A file, a folder (its splat/mesh files) or a glob -> sorted input paths."""
     from ..errors import SplatrigError
 
     path = Path(spec)
     if path.is_dir():
-        found = sorted(p for p in path.glob("*.ply") if p.is_file())
+        found = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in INPUT_SUFFIXES)
     elif path.exists():
         found = [path]
     else:
@@ -71,7 +76,7 @@ def find_rig(inp: Path, rig_arg: str | None, out_dir: Path, single: bool):
     from ..errors import SplatrigError
     from ..rigfile import Rig, load_rig, save_rig
 
-    name = inp.name.removesuffix(".ply") + RIG_SUFFIX
+    name = inp.stem + RIG_SUFFIX
     if rig_arg is not None:
         rig_path = Path(rig_arg)
         if rig_path.is_dir():
@@ -96,10 +101,10 @@ def find_rig(inp: Path, rig_arg: str | None, out_dir: Path, single: bool):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..animate import animate
+    from ..animate import animate, animate_mesh
     from ..bvh import load_bvh
     from ..errors import SplatrigError
-    from ..gaussians import load_ply
+    from ..mesh import Mesh, load_input
     from ..retarget import retarget
 
     inputs = expand_inputs(args.input)
@@ -110,29 +115,28 @@ def run(args: argparse.Namespace) -> int:
     done: list[tuple[Path, int]] = []
     failed: list[tuple[Path, str]] = []
     for inp in inputs:
-        out_dir = out_root if single else out_root / inp.name.removesuffix(".ply")
+        out_dir = out_root if single else out_root / inp.stem
         try:
             rig = find_rig(inp, args.rig, out_dir, single)
-            gaussians = load_ply(inp)
+            character = load_input(inp)
             clip = retarget(
                 motion, rig.rest_heads, reference=reference, align=args.align, in_place=args.in_place
             )
-            frames = animate(
-                gaussians,
-                rig,
-                clip,
-                out_dir,
+            options = dict(
                 start=args.start,
                 stop=args.stop,
                 stride=args.stride,
                 fps=args.fps,
-                compact=args.compact,
                 method=args.method,
                 device=args.device,
                 output_frame=args.frame,
                 resume=not args.no_resume,
                 progress=not args.quiet,
             )
+            if isinstance(character, Mesh):
+                frames = animate_mesh(character, rig, clip, out_dir, file_type=args.mesh_format, **options)
+            else:
+                frames = animate(character, rig, clip, out_dir, compact=args.compact, **options)
         except SplatrigError as e:
             if single:
                 raise
