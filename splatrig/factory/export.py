@@ -48,6 +48,7 @@ from ..atomic import atomic_path
 from ..errors import SplatrigError
 from ..skeleton import BONE_INDEX, MIXAMO_PREFIX, NUM_BONES
 from .mhclo import find_proxies, inherit_weights, load_proxy
+from .pose_bank import build_pose_bank
 
 FORMAT_VERSION = "1"
 #: Default location of the asset (an ignored folder of the repository).
@@ -86,6 +87,20 @@ SKIN_GROUPS = {"body": 0, "helper-l-eye": 1, "helper-r-eye": 1}
 PROXY_WEIGHTS = 8
 #: Components of the phenotype basis are kept until the worst vertex error is below this (m).
 PHENOTYPE_TOLERANCE = 5e-4
+
+
+#: The team's shared data (proxies, motions) beside the repository.
+SHARED_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+
+
+def build_default_asset(path: str | os.PathLike = DEFAULT_ASSET) -> Path:
+    """:func:`build_asset` with the shared proxies and CMU motions (where present)."""
+    proxies, motions = SHARED_DATA / "proxies", SHARED_DATA / "motions" / "cmu"
+    return build_asset(
+        path,
+        proxies_dir=proxies if proxies.exists() else None,
+        motions_dir=motions if motions.exists() else None,
+    )
 
 
 def anny_to_canonical(a: torch.Tensor) -> torch.Tensor:
@@ -168,7 +183,7 @@ def _phenotype_samples(n: int, seed: int) -> torch.Tensor:
 def build_asset(
     path: str | os.PathLike = DEFAULT_ASSET,
     proxies_dir: str | os.PathLike | None = None,
-    pose_bank: np.ndarray | None = None,
+    motions_dir: str | os.PathLike | None = None,
     verbose: bool = True,
 ) -> Path:
     """Build the generator asset from the installed ``anny`` (needs ``pip install anny``).
@@ -177,8 +192,8 @@ def build_asset(
         path: output ``.safetensors`` (written atomically).
         proxies_dir: folder of MakeHuman proxies (``<category>/<item>/<item>.mhclo``), or
             None for bare bodies only.
-        pose_bank: optional (M, 52, 4) quaternions (w, x, y, z) of local rotations relative
-            to the T-pose, in splatrig bone order.
+        motions_dir: folder of ``.bvh`` clips for the pose bank
+            (:func:`splatrig.factory.pose_bank.build_pose_bank`), or None for none.
         verbose: print sizes and the phenotype truncation error.
 
     Returns:
@@ -293,11 +308,8 @@ def build_asset(
                 tensors[f"proxy{k}.{key}"] = torch.from_numpy(np.ascontiguousarray(a))
             proxies.append({"name": proxy.name, "category": proxy.category, "file": file.name})
 
-    if pose_bank is not None:
-        bank = np.asarray(pose_bank, dtype=np.float32)
-        if bank.ndim != 3 or bank.shape[1:] != (NUM_BONES, 4):
-            raise SplatrigError(f"pose bank must be (M, {NUM_BONES}, 4) quaternions, got {bank.shape}")
-        tensors["pose_bank"] = torch.from_numpy(bank).half()
+    if motions_dir is not None:
+        tensors["pose_bank"] = torch.from_numpy(build_pose_bank(motions_dir)).half()
 
     meta = {
         "splatrig_factory": FORMAT_VERSION,
@@ -338,3 +350,7 @@ def _check_regressors(model, tensors: dict[str, torch.Tensor], order: np.ndarray
         err = (mine - theirs).norm(dim=-1).max().item()
         if err > 1e-6:
             raise SplatrigError(f"bone {end} regressors disagree with anny by {err:.2e} m")
+
+
+if __name__ == "__main__":
+    build_default_asset()

@@ -47,6 +47,8 @@ LIMITS: dict[str, tuple[Range, Range, Range]] = {
 #: Finger curl (z, degrees, towards the palm) at a full grip for joints 1..3, and spread (y) of joint 1.
 FINGER_CURL = (-85.0, -100.0, -70.0)
 FINGER_SPREAD = 15.0
+#: Finger bones (thumbs included) of both hands.
+FINGER_BONES = [i for i, n in enumerate(BONE_NAMES) if "Hand" in n and n[-1].isdigit()]
 #: A-pose: how far the arms are lowered from the T-pose (degrees).
 A_POSE_ARM_DROP = (38.0, 55.0)
 
@@ -156,5 +158,7 @@ def sample_poses(
         pick = torch.randint(0, bank.shape[0], (batch,), generator=generator, device=device)
         q = bank[pick].float()
         frames = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
+        # Motion capture has no fingers: they take the random poses' curls.
+        frames[:, FINGER_BONES] = rot[:, FINGER_BONES]
         out = torch.where((kind == 3)[:, None, None, None], frames, out)
     return out, kind
