@@ -190,6 +190,74 @@ def test_picking_a_bone_recolours_its_splats(viewer):
     assert hot[own == BONE_INDEX["RightUpLeg"]].max() < 0.0  # weight 0: blue
 
 
+def _splat_count(viewer) -> int:
+    return len(viewer._splats.centers)
+
+
+def test_rest_pose_puts_the_splats_back_on_the_template():
+    from splatrig.viewer.app import Viewer
+    from splatrig.viewer.poses import REST
+
+    g, rig, own = stick_character()
+    rest_means = transform_points(np.linalg.inv(a_pose_transforms())[own], g.means)
+    v = Viewer(SplatCharacter(g), rig, port=_free_port())
+    try:
+        v.set_pose(REST)
+        assert v.wait_drawn(20)
+        # Splats whose two bones share one transform come back exactly (the forearm and
+        # below follow LeftArm/RightArm rigidly; the torso and legs never moved).
+        exact = ~np.isin(own, [BONE_INDEX["LeftArm"], BONE_INDEX["RightArm"]])
+        np.testing.assert_allclose(v._splats.centers[exact], rest_means[exact], atol=2e-3)  # float16 wire
+        np.testing.assert_allclose(v._bones.points[:, 0], TEMPLATE_HEADS, atol=1e-5)
+    finally:
+        v.close()
+
+
+def test_playing_sends_the_thinned_set_and_pausing_the_full_one():
+    from splatrig.viewer.app import Viewer
+
+    from splatrig.animate import frame_transforms
+    from splatrig.retarget import Clip
+
+    g, rig, own = stick_character()
+    frames = 6
+    lift = np.zeros((frames, 3))
+    lift[:, 1] = np.linspace(0.0, 0.5, frames)  # the whole body rises, T-pose throughout
+    quats = np.zeros((frames, NUM_BONES, 4))
+    quats[..., 0] = 1.0
+    transforms = frame_transforms(rig, Clip(quats, lift, fps=30.0)).astype(np.float32)
+    v = Viewer(SplatCharacter(g), rig, transforms, fps=30.0, port=_free_port(), play_budget=500)
+    try:
+        v.gui_play.value = "Play"
+        deadline = time.monotonic() + 10
+        while v.state.frame < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert v.state.frame >= 3 and v.state.pose == "animated"
+        time.sleep(0.2)
+        assert _splat_count(v) == 500
+        v.gui_play.value = "Pause"
+        v.gui_frame.value = frames - 1
+        assert v.wait_drawn(10)
+        assert _splat_count(v) == len(g)
+        hips = own == BONE_INDEX["Hips"]
+        rest = transform_points(np.linalg.inv(a_pose_transforms())[own], g.means)
+        np.testing.assert_allclose(v._splats.centers[hips], rest[hips] + [0, 0.5, 0], atol=2e-3)
+    finally:
+        v.close()
+
+
+def test_view_command_refuses_bad_arguments_clearly(tmp_path, capsys):
+    from splatrig.cli import main
+    from splatrig.gaussians import save_ply
+
+    g, _, _ = stick_character(per_bone=6)
+    save_ply(g, tmp_path / "stick.ply")
+    assert main(["view", str(tmp_path / "stick.ply"), "--motion", "walk.bvh"]) == 2
+    assert "--motion needs a rig" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "stick.ply"), "--bone", "LeftWing"]) == 2
+    assert "LeftWing" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------- in the browser
 
 SIZE = (960, 600)
