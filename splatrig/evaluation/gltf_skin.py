@@ -44,9 +44,9 @@ _COMPONENT = {
 _NORMALIZE_DIVISOR = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _TRIANGLES = 4
-#: Above this spread (in metres, of the per-joint ``G·IBM``), the file's rest node pose is
-#: not its bind pose and the bind pose is rebuilt from the inverse bind matrices.
-_BIND_TOLERANCE = 1e-4
+#: Two joints' ``G·IBM`` agree when they differ by less than this (translations relative
+#: to the mesh size): then the file's rest pose is their bind pose.
+_PLACEMENT_TOLERANCE = 1e-3
 
 
 class GltfDocument:
@@ -425,9 +425,9 @@ def _triangles(gl: GltfDocument, prim: dict, n_verts: int, path: Path) -> np.nda
 def load_skinned(path: str | os.PathLike) -> SkinnedCharacter:
     """Load every skinned triangle primitive of ``path`` (.glb, .gltf, .vrm) in its bind pose.
 
-    The bind pose is the file's rest node pose when every joint's ``G · IBM`` agrees
-    (the usual case); otherwise (a file saved in another pose) joints are put where the
-    inverse bind matrices say, placed by the world transform above the skeleton root.
+    Joints are put where the inverse bind matrices say (``mesh_to_world · IBM⁻¹``) and
+    the mesh by ``mesh_to_world`` = the ``G · IBM`` (file rest pose) that most of the
+    skin weight agrees on: the rest pose itself when it is the bind pose.
     """
     gl = GltfDocument(path)
     path = gl.path
@@ -510,23 +510,22 @@ def load_skinned(path: str | os.PathLike) -> SkinnedCharacter:
     binding_ibm = np.array(b_ibm)
     joint_nodes_a = np.array(joint_nodes, dtype=np.int64)
 
-    rest_joint = rest_world[joint_nodes_a]
-    placement = rest_joint[binding_joint] @ binding_ibm  # (B, 4, 4): G·IBM per binding
-    if np.abs(placement - placement[0]).max() <= _BIND_TOLERANCE * max(
-        1.0, np.abs(placement[0, :3, 3]).max()
-    ):
-        mesh_to_world = placement[0]
-        bind_world = rest_joint
-    else:
-        root = joint_nodes_a[np.argmin([_depth(tree.parents, j) for j in joint_nodes_a])]
-        above = tree.parents[root]
-        mesh_to_world = rest_world[above] if above >= 0 else np.eye(4)
-        first = {}
-        for b, j in enumerate(binding_joint):
-            first.setdefault(int(j), b)
-        bind_world = np.array(
-            [mesh_to_world @ np.linalg.inv(binding_ibm[first[j]]) for j in range(len(joint_nodes))]
-        )
+    influence_binding = np.concatenate(inf_b)
+    influence_weight = np.concatenate(inf_w)
+    mesh_to_world = _bind_placement(
+        tree,
+        rest_world,
+        joint_nodes_a,
+        binding_joint,
+        binding_ibm,
+        influence_binding,
+        influence_weight,
+        mesh_vertices,
+    )
+    first: dict[int, int] = {}
+    for b, j in enumerate(binding_joint):
+        first.setdefault(int(j), b)
+    bind_world = mesh_to_world @ np.linalg.inv(binding_ibm[[first[j] for j in range(len(joint_nodes))]])
     vertices = mesh_vertices @ mesh_to_world[:3, :3].T + mesh_to_world[:3, 3]
 
     node_names = tree.names
@@ -541,8 +540,8 @@ def load_skinned(path: str | os.PathLike) -> SkinnedCharacter:
         vertices=vertices,
         faces=np.concatenate(faces),
         mesh_vertices=mesh_vertices,
-        influence_binding=np.concatenate(inf_b),
-        influence_weight=np.concatenate(inf_w),
+        influence_binding=influence_binding,
+        influence_weight=influence_weight,
         binding_joint=binding_joint,
         binding_ibm=binding_ibm,
         mesh_to_world=mesh_to_world,
@@ -556,9 +555,40 @@ def load_skinned(path: str | os.PathLike) -> SkinnedCharacter:
     )
 
 
-def _depth(parents: np.ndarray, i: int) -> int:
-    d = 0
-    while parents[i] >= 0:
-        i = parents[i]
-        d += 1
-    return d
+def _bind_placement(
+    tree: NodeTree,
+    rest_world: np.ndarray,
+    joint_nodes: np.ndarray,
+    binding_joint: np.ndarray,
+    binding_ibm: np.ndarray,
+    influence_binding: np.ndarray,
+    influence_weight: np.ndarray,
+    mesh_vertices: np.ndarray,
+) -> np.ndarray:
+    """(4, 4) the world placement of the bind-pose mesh.
+
+    Usually the file's rest pose is its bind pose: every weighted joint's ``G · IBM``
+    agrees, and that is the placement. When the skin weight does not mostly agree (a
+    file saved in another pose), the bind pose is placed by the world transform above
+    the skeleton's root, rescaled so the bind joints get the scale the rest joints have
+    (exporters that bake a unit change into the inverse bind matrices).
+    """
+    load = np.bincount(influence_binding.ravel(), influence_weight.ravel(), minlength=len(binding_joint))
+    placement = rest_world[joint_nodes[binding_joint]] @ binding_ibm  # (B, 4, 4)
+    size = float(np.ptp(mesh_vertices, axis=0).max()) or 1.0
+    scaled = placement.copy()
+    scaled[:, :3, 3] /= size
+    agree = (np.abs(scaled[:, None] - scaled[None]).max(axis=(2, 3)) < _PLACEMENT_TOLERANCE) @ load
+    if agree.max() >= 0.5 * load.sum():
+        return placement[int(np.argmax(agree))]
+    depth = np.zeros(len(joint_nodes), dtype=np.int64)
+    for k, node in enumerate(joint_nodes):
+        while tree.parents[node] >= 0:
+            node = tree.parents[node]
+            depth[k] += 1
+    above = tree.parents[joint_nodes[np.argmin(depth)]]
+    base = rest_world[above] if above >= 0 else np.eye(4)
+    bind = base @ np.linalg.inv(binding_ibm)
+    ratio = np.linalg.det(rest_world[joint_nodes[binding_joint]][:, :3, :3]) / np.linalg.det(bind[:, :3, :3])
+    scale = float(np.cbrt(np.median(ratio[load > 0]))) if (load > 0).any() else 1.0
+    return base @ np.diag([scale, scale, scale, 1.0])

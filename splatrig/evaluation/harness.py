@@ -1,0 +1,211 @@
+"""Run every method on every case of every character and tabulate the scores (markdown).
+
+Methods: ``ours`` (:func:`splatrig.rig`, n/a while it cannot run), the weight
+baselines given the ground-truth skeleton (nearest bone, libigl harmonic k = 2,
+Blender automatic weights; mesh inputs only for the last two), and ``truth`` — the
+ground-truth rig itself scored as a prediction, which shows the floor the per-bone
+rigid pose-to-rest model leaves on characters with twist or helper joints.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SplatrigError
+from .baselines import BaselineUnavailable, blender_weights, harmonic_weights, nearest_bone_weights
+from .cases import Case, animation_frames, bind_case, character_truth, posed_case, splat_case
+from .gltf_skin import load_skinned
+from .scoring import Prediction, score
+
+CHARACTER_SUFFIXES = (".glb", ".gltf", ".vrm")
+METHODS = ("ours", "nearest", "harmonic", "blender", "truth")
+#: Columns of the tables: (score key, header, format).
+COLUMNS = (
+    ("cd_j2j", "CD-J2J %", "{:.2f}"),
+    ("cd_j2b", "CD-J2B %", "{:.2f}"),
+    ("cd_b2b", "CD-B2B %", "{:.2f}"),
+    ("iou", "IoU %", "{:.1f}"),
+    ("precision", "Prec %", "{:.1f}"),
+    ("recall", "Rec %", "{:.1f}"),
+    ("bone_error", "bone err %", "{:.2f}"),
+    ("weight_error", "weight err", "{:.3f}"),
+    ("dominant", "dominant %", "{:.1f}"),
+    ("deform_mean", "deform %", "{:.2f}"),
+    ("deform_p95", "deform p95 %", "{:.2f}"),
+    ("pose_to_rest", "pose→rest %", "{:.2f}"),
+    ("seconds", "s", "{:.1f}"),
+)
+
+
+@dataclass
+class Result:
+    """Scores of one method on one case (``scores`` empty and ``note`` set when n/a)."""
+
+    character: str
+    case: str
+    kind: str
+    method: str
+    scores: dict[str, float] = field(default_factory=dict)
+    note: str = ""
+
+
+def _ours(case: Case) -> Prediction:
+    """Our rig of the case's input through :func:`splatrig.rig`; raises BaselineUnavailable."""
+    try:
+        from splatrig import rig as rig_fn
+    except ImportError as e:
+        raise BaselineUnavailable(f"splatrig.rig is not importable yet ({e})") from None
+    from splatrig import Mesh
+
+    if case.gaussians is not None:
+        target = case.gaussians
+    else:
+        normals = np.zeros_like(case.points, dtype=np.float32)
+        target = Mesh(
+            vertices=case.points.astype(np.float32),
+            faces=case.faces,
+            normals=normals,
+            uv=None,
+            source=None,
+            path=None,
+        )
+    try:
+        out = rig_fn(target)
+    except (SplatrigError, FileNotFoundError, RuntimeError) as e:
+        raise BaselineUnavailable(f"splatrig.rig failed ({e})") from None
+    return Prediction.from_rig(getattr(out, "rig", out))
+
+
+def _weights_method(fn: Callable[[Case], np.ndarray], mesh_only: bool) -> Callable[[Case], Prediction]:
+    def run(case: Case) -> Prediction:
+        if mesh_only and case.faces is None:
+            raise BaselineUnavailable("needs a mesh")
+        return Prediction.with_true_skeleton(case, fn(case))
+
+    return run
+
+
+RUNNERS: dict[str, Callable[[Case], Prediction]] = {
+    "ours": _ours,
+    "nearest": _weights_method(lambda c: nearest_bone_weights(c.points, c.heads, c.tails, c.present), False),
+    "harmonic": _weights_method(
+        lambda c: harmonic_weights(c.points, c.faces, c.heads, c.tails, c.present, c.height), True
+    ),
+    "blender": _weights_method(
+        lambda c: blender_weights(c.points, c.faces, c.heads, c.tails, c.present, c.height), True
+    ),
+    "truth": lambda c: Prediction.with_true_skeleton(c, c.weights, skeleton_given=False),
+}
+
+
+def find_characters(folder: str | Path) -> list[Path]:
+    """Character files (.glb, .gltf, .vrm) in ``folder``, sorted; raises if there are none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise SplatrigError("not a folder of characters", folder)
+    found = sorted(p for p in folder.iterdir() if p.suffix.lower() in CHARACTER_SUFFIXES)
+    if not found:
+        raise SplatrigError("no .glb/.gltf/.vrm characters here", folder)
+    return found
+
+
+def character_cases(path: Path, animations: int, frames: int, splats: bool) -> tuple[list[Case], list[str]]:
+    """All cases of one character, and notes on the ones that could not be built."""
+    truth = character_truth(load_skinned(path))
+    cases = [bind_case(truth)]
+    cases += [posed_case(truth, a, t) for a, t in animation_frames(truth.character, animations, frames)]
+    notes = []
+    if splats:
+        s = splat_case(truth)
+        if s is None:
+            notes.append(
+                f"{truth.name}: splats case skipped (splatrig.factory.splats.mesh_to_splats not available)"
+            )
+        else:
+            cases.append(s)
+    return cases, notes
+
+
+def evaluate(
+    characters: list[Path],
+    methods: tuple[str, ...] = METHODS,
+    animations: int = 2,
+    frames: int = 1,
+    splats: bool = True,
+    log: Callable[[str], None] = print,
+) -> tuple[list[Result], list[str]]:
+    """Score ``methods`` on every case of ``characters``; returns results and notes."""
+    results: list[Result] = []
+    notes: list[str] = []
+    for path in characters:
+        cases, extra = character_cases(path, animations, frames, splats)
+        notes += extra
+        for case in cases:
+            for method in methods:
+                start = time.perf_counter()
+                res = Result(path.stem, case.name, case.kind, method)
+                try:
+                    pred = RUNNERS[method](case)
+                    res.scores = score(case, pred) | {"seconds": time.perf_counter() - start}
+                except BaselineUnavailable as e:
+                    res.note = str(e)
+                results.append(res)
+                log(
+                    f"{case.name:48s} {method:9s} "
+                    + (_short(res.scores) if res.scores else f"n/a: {res.note}")
+                )
+    return results, notes
+
+
+def _short(scores: dict[str, float]) -> str:
+    keys = ("cd_j2j", "weight_error", "deform_mean", "pose_to_rest")
+    return " ".join(f"{k}={scores[k]:.3f}" for k in keys if k in scores)
+
+
+def _mean(rows: list[Result]) -> dict[str, float]:
+    keys = {k for r in rows for k in r.scores}
+    return {k: float(np.mean([r.scores[k] for r in rows if k in r.scores])) for k in keys}
+
+
+def _table(groups: list[tuple[str, str, list[Result]]]) -> list[str]:
+    head = "| case | method | " + " | ".join(h for _, h, _ in COLUMNS) + " |"
+    lines = [head, "|" + "---|" * (len(COLUMNS) + 2)]
+    for kind, method, rows in groups:
+        scored = [r for r in rows if r.scores]
+        if not scored:
+            reason = rows[0].note if rows else ""
+            lines.append(
+                f"| {kind} | {method} | " + " | ".join("n/a" for _ in COLUMNS) + f" |  <!-- {reason} -->"
+            )
+            continue
+        m = _mean(scored)
+        cells = [fmt.format(m[k]) if k in m else "–" for k, _, fmt in COLUMNS]
+        lines.append(f"| {kind} | {method} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _grouped(results: list[Result], methods: tuple[str, ...]) -> list[tuple[str, str, list[Result]]]:
+    kinds = list(dict.fromkeys(r.kind for r in results))
+    return [(k, m, [r for r in results if r.kind == k and r.method == m]) for k in kinds for m in methods]
+
+
+def markdown_report(results: list[Result], notes: list[str], methods: tuple[str, ...], header: str) -> str:
+    """The whole report: overall table, then one table per character, then the notes."""
+    out = [header, "", "## Overall (mean over characters and cases)", ""]
+    out += _table(_grouped(results, methods))
+    for character in dict.fromkeys(r.character for r in results):
+        mine = [r for r in results if r.character == character]
+        cases = sorted({r.case for r in mine if r.kind == "posed"})
+        out += ["", f"## {character}", ""]
+        if cases:
+            out += [f"Posed frames: {', '.join(c.split(':', 1)[1] for c in cases)}.", ""]
+        out += _table(_grouped(mine, methods))
+    unavailable = sorted({f"{r.method}: {r.note}" for r in results if r.note})
+    if notes or unavailable:
+        out += ["", "## Notes", ""] + [f"- {n}" for n in notes + unavailable]
+    return "\n".join(out) + "\n"
