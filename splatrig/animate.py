@@ -14,12 +14,13 @@ in the canonical frame (+Y up, facing +Z), or back in the input's frame with
 ``bones.npz`` (the transforms, bone names and fps, so a viewer can skin on the fly
 from the rest splats and the rig's weights). Every file is written under a temporary
 name and renamed, so an interrupted run leaves only complete frames; a re-run with
-``resume=True`` checks that ``bones.npz`` describes the same animation and skips the
-frames already present.
+``resume=True`` checks that ``bones.npz`` describes the same animation (transforms and
+settings) and skips the frames already present.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -103,12 +104,14 @@ def _skin(
     return skin(g, weights, transforms.astype(np.float32), method=method, device=device, rotate_sh=rotate_sh)
 
 
-def _check_bones_file(path: Path, transforms: np.ndarray) -> None:
-    """Refuse to resume into a folder animated with other transforms."""
+def _same_animation(path: Path, transforms: np.ndarray, settings: str) -> None:
+    """Refuse to resume into a folder animated with other transforms or settings."""
     try:
         with np.load(path) as old:
-            same = old["transforms"].shape == transforms.shape and np.allclose(
-                old["transforms"], transforms.astype(np.float32), atol=1e-5
+            same = (
+                str(old["settings"]) == settings
+                and old["transforms"].shape == transforms.shape
+                and np.allclose(old["transforms"], transforms.astype(np.float32), atol=1e-5)
             )
     except (OSError, KeyError, ValueError) as e:
         raise SplatrigError(f"unreadable bone transforms from an earlier run ({e})", path) from None
@@ -120,9 +123,11 @@ def _check_bones_file(path: Path, transforms: np.ndarray) -> None:
         )
 
 
-def save_bones(path: Path, transforms: np.ndarray, fps: float, output_frame: str, source: str) -> None:
+def save_bones(
+    path: Path, transforms: np.ndarray, fps: float, output_frame: str, source: str, settings: str
+) -> None:
     """Write ``bones.npz``: ``transforms`` (F, 52, 4, 4) f32, ``bone_names``, ``parents``,
-    ``fps``, ``output_frame`` and the clip ``source``."""
+    ``fps``, ``output_frame``, the clip ``source`` and the frame ``settings`` (JSON)."""
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(
             f,
@@ -132,6 +137,7 @@ def save_bones(path: Path, transforms: np.ndarray, fps: float, output_frame: str
             fps=np.float64(fps),
             output_frame=np.array(output_frame),
             source=np.array(source),
+            settings=np.array(settings),
         )
 
 
@@ -151,25 +157,33 @@ def write_frames(
     *,
     suffix: str,
     output_frame: str,
+    settings: dict[str, object],
     source: str = "",
     resume: bool = True,
     progress: bool = True,
 ) -> list[Path]:
-    """Shared driver: ``bones.npz`` first, then ``write(i, path)`` for each missing frame."""
+    """Shared driver: ``bones.npz`` first, then ``write(i, path)`` for each missing frame.
+
+    Frames are skipped only when resuming a run whose ``bones.npz`` holds the same
+    transforms and ``settings``; otherwise every frame is (re)written and older
+    ``frame_*`` files beyond the new count are removed.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     _remove_stale_temporaries(out_dir)
     bones = out_dir / BONES_FILE
-    if resume and bones.exists():
-        _check_bones_file(bones, transforms)
+    settings_json = json.dumps({"suffix": suffix, "output_frame": output_frame, **settings}, sort_keys=True)
+    resuming = resume and bones.exists()
+    if resuming:
+        _same_animation(bones, transforms, settings_json)
     else:
-        save_bones(bones, transforms, fps, output_frame, source)
+        save_bones(bones, transforms, fps, output_frame, source, settings_json)
     paths = [out_dir / (FRAME_PATTERN.format(i) + suffix) for i in range(len(transforms))]
-    if not resume:
+    if not resuming:
         for p in out_dir.glob("frame_*" + suffix):
             if p not in paths:
                 p.unlink()
-    todo = [i for i, p in enumerate(paths) if not (resume and p.is_file() and p.stat().st_size > 0)]
+    todo = [i for i, p in enumerate(paths) if not (resuming and p.is_file() and p.stat().st_size > 0)]
     bar = Progress(len(paths), f"{out_dir.name}: ") if progress else None
     done = len(paths) - len(todo)
     try:
@@ -237,6 +251,7 @@ def animate(
         write,
         suffix=".ply",
         output_frame=output_frame,
+        settings={"method": method, "compact": compact},
         source=clip.source,
         resume=resume,
         progress=progress,
@@ -301,6 +316,7 @@ def animate_mesh(
         write,
         suffix="." + file_type,
         output_frame=output_frame,
+        settings={"method": method},
         source=clip.source,
         resume=resume,
         progress=progress,

@@ -142,8 +142,15 @@ def test_resume_skips_complete_frames(tmp_path, monkeypatch, capsys):
     other = retarget(template_motion(4))
     with pytest.raises(SplatrigError, match="different animation"):
         A.animate(g, rig, other, out, progress=False)
+    with pytest.raises(SplatrigError, match="different animation"):
+        A.animate(g, rig, clip, out, compact=True, progress=False)
     fewer = A.animate(g, rig, other, out, stop=2, resume=False, progress=False)
     assert sorted(p.name for p in out.glob("frame_*.ply")) == [p.name for p in fewer]
+    # Frames without the bones.npz of their run are not trusted: all are rewritten.
+    (out / "bones.npz").unlink()
+    calls.clear()
+    A.animate(g, rig, other, out, stop=2, progress=False)
+    assert len(calls) == 2
 
 
 def test_interrupted_write_leaves_complete_frames_only(tmp_path, monkeypatch):
