@@ -295,3 +295,38 @@ def test_animate_mesh_frames(tmp_path):
         transforms=t,
     )
     np.testing.assert_allclose(trimesh.load(paths[1], process=False).vertices, want[1], atol=2e-5)
+
+
+def test_cli_without_rig(tmp_path, monkeypatch, capsys):
+    import splatrig
+
+    folder, clip = _cli_setup(tmp_path, ["a"])
+    (folder / "a.rig.safetensors").rename(tmp_path / "kept.rig.safetensors")
+    monkeypatch.setattr(splatrig, "rig", None, raising=False)
+    args = ["animate", "--motion", str(clip), "--quiet", str(folder / "a.ply")]
+    assert main([*args, "--out", str(tmp_path / "o1")]) == 2
+    assert "automatic rigging is not available" in capsys.readouterr().err
+    # With a rigging function in the package, its rig is used and saved beside the frames.
+    from splatrig.rigfile import load_rig
+
+    kept = tmp_path / "kept.rig.safetensors"
+    monkeypatch.setattr(splatrig, "rig", lambda character, **kw: (load_rig(kept), None), raising=False)
+    assert main([*args, "--out", str(tmp_path / "o2")]) == 0
+    assert (tmp_path / "o2" / "a.rig.safetensors").exists()
+    assert len(list((tmp_path / "o2").glob("frame_*.ply"))) == 6
+
+
+def test_cli_mesh_input(tmp_path):
+    import trimesh
+
+    folder, clip = _cli_setup(tmp_path, [])
+    box = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
+    box.apply_translation(TEMPLATE_HEADS[BONE_INDEX["RightForeArm"]])
+    box.export(folder / "box.obj")
+    save_rig(_rig(len(box.vertices)), folder / "box.rig.safetensors")
+    out = tmp_path / "frames"
+    args = ["animate", "--motion", str(clip), "--out", str(out), "--mesh-format", "obj", "--quiet"]
+    assert main([*args, str(folder / "box.obj")]) == 0
+    frames = sorted(out.glob("frame_*.obj"))
+    assert len(frames) == 6
+    assert len(trimesh.load(frames[-1], process=False).vertices) == len(box.vertices)

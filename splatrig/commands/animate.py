@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import glob
 import sys
-import types
 from pathlib import Path
 
 HELP = "animate rigged splats or meshes (a file, folder or glob) with a BVH clip into numbered frames"
@@ -69,8 +68,9 @@ def expand_inputs(spec: str) -> list[Path]:
     return found
 
 
-def find_rig(inp: Path, rig_arg: str | None, out_dir: Path, single: bool):
-    """The rig for ``inp``: given file, per-input file in a folder, beside it, or automatic."""
+def find_rig(inp: Path, character, rig_arg: str | None, out_dir: Path, single: bool, device: str):
+    """The rig for ``inp``: the given file, ``NAME.rig.safetensors`` in a given folder or
+    beside the input, else :func:`splatrig.rig` on the loaded ``character`` (saved to ``out_dir``)."""
     import splatrig
 
     from ..errors import SplatrigError
@@ -86,14 +86,16 @@ def find_rig(inp: Path, rig_arg: str | None, out_dir: Path, single: bool):
         return load_rig(rig_path)
     if (inp.parent / name).exists():
         return load_rig(inp.parent / name)
-    auto = getattr(splatrig, "rig", None)
-    if isinstance(auto, types.ModuleType):  # a ``splatrig.rig`` module exposing ``rig()``
-        auto = getattr(auto, "rig", None)
+    try:
+        auto = splatrig.rig  # lazy: imports the network
+    except (ImportError, AttributeError):
+        auto = None
     if not callable(auto):
         raise SplatrigError(
             "no rig given (--rig) or found beside the input, and automatic rigging is not available", inp
         )
-    rig = auto(inp)
+    result = auto(character, device=device, rest=False)
+    rig = result[0] if isinstance(result, tuple) else result
     if not isinstance(rig, Rig):
         raise SplatrigError(f"splatrig.rig returned {type(rig).__name__}, not a Rig", inp)
     save_rig(rig, out_dir / name)
@@ -117,8 +119,8 @@ def run(args: argparse.Namespace) -> int:
     for inp in inputs:
         out_dir = out_root if single else out_root / inp.stem
         try:
-            rig = find_rig(inp, args.rig, out_dir, single)
             character = load_input(inp)
+            rig = find_rig(inp, character, args.rig, out_dir, single, args.device)
             clip = retarget(
                 motion, rig.rest_heads, reference=reference, align=args.align, in_place=args.in_place
             )
