@@ -136,11 +136,14 @@ def hand_focus_indices(
     n: int,
     cube_fraction: float = 0.15,
     generator: torch.Generator | None = None,
+    num_uniform: int | None = None,
 ) -> torch.Tensor:
     """Pick ``n`` of the points: half uniformly, half inside cubes around the hands.
 
     The cube side is ``cube_fraction`` times the largest bounding-box side. Where a cube
     holds fewer points than its share, the share is filled with points from the whole set.
+    The uniform half comes from the first ``num_uniform`` points only (default: all), so
+    a pool with extra points sampled near the hands keeps an unbiased uniform half.
 
     Args:
         points: (B, N, 3).
@@ -159,6 +162,8 @@ def hand_focus_indices(
     noise = torch.rand(b, hands.shape[1] + 1, big_n, device=points.device, generator=generator)
     # Random keys: points inside a cube get keys above 1, so a top-k takes them first.
     keys = torch.cat([noise[:, :1], noise[:, 1:] + inside.to(noise.dtype)], dim=1)
+    if num_uniform is not None:
+        keys[:, 0, num_uniform:] = -1.0
     picks = [keys[:, 0].topk(n_uniform, dim=-1).indices]
     picks += [keys[:, 1 + h].topk(per_hand, dim=-1).indices for h in range(hands.shape[1])]
     return torch.cat(picks, dim=1)

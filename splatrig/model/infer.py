@@ -12,12 +12,17 @@ above the origin).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from ..errors import SplatrigError
+from ..gaussians import Gaussians
 from ..rigfile import Rig
 from ..skeleton import PARENTS
 from .geometry import (
@@ -31,6 +36,9 @@ from .network import BoneOutputs, RigModel
 from .postprocess import postprocess
 from .targets import HANDS
 from .weights_io import DEFAULT_WEIGHTS, load_weights
+
+if TYPE_CHECKING:
+    from ..mesh import Mesh
 
 MAX_SHAPE_POINTS = 32768
 QUERY_CHUNK = 32768
@@ -231,3 +239,61 @@ class Rigger:
             canonical_from_input=canonical.float().numpy(),
         )
         return Prediction(rig=rig, rest_queries=(s * rest_w + offset).float().numpy())
+
+
+@functools.lru_cache(maxsize=4)
+def _rigger(weights: str | None, device: str) -> Rigger:
+    return Rigger(weights, device)
+
+
+def rig(
+    source: str | os.PathLike | Gaussians | Mesh,
+    *,
+    device: str = "cpu",
+    weights: str | os.PathLike | None = None,
+    seed: int = 0,
+    rest: bool = True,
+) -> tuple[Rig, Gaussians | Mesh | None]:
+    """Rig a humanoid splat set or mesh: ``rig, rest = splatrig.rig("character.ply")``.
+
+    Args:
+        source: a 3DGS PLY / mesh file (OBJ, GLB, glTF, VRM, mesh PLY), or loaded
+            :class:`~splatrig.gaussians.Gaussians` / :class:`~splatrig.mesh.Mesh`.
+        device: ``"cpu"`` or ``"cuda"`` (network and skinning).
+        weights: network weights (default: the shipped ``splatrig/weights/rignet.safetensors``).
+        seed: fixes the point sampling, so a rig is reproducible.
+        rest: also return the input moved into the canonical T-pose rest (dual-quaternion
+            skinning by ``rig.pose_to_rest``); ``False`` returns None instead.
+
+    Returns:
+        The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
+        frame and units) and the rest-pose copy of the input.
+    """
+    from ..mesh import Mesh, load_input
+    from .inputs import shape_from_gaussians, shape_from_mesh
+
+    path = None
+    if isinstance(source, (str, os.PathLike)):
+        path = os.fspath(source)
+        source = load_input(path)
+    if isinstance(source, Gaussians):
+        shape = shape_from_gaussians(source)
+    elif isinstance(source, Mesh):
+        shape = shape_from_mesh(source.vertices, source.faces, seed=seed)
+    else:
+        raise SplatrigError(f"cannot rig a {type(source).__name__}: give splats, a mesh or a file", path)
+    rigged = (
+        _rigger(None if weights is None else os.fspath(weights), str(device)).rig_points(shape, seed=seed).rig
+    )
+    rigged.source = path or getattr(source, "path", "") or ""
+    if not rest:
+        return rigged, None
+    from .. import skinning
+
+    w = (rigged.weight_indices, rigged.weight_values)
+    if isinstance(source, Gaussians):
+        return rigged, skinning.skin(source, w, rigged.pose_to_rest, device=device)
+    pts, nrm = skinning.skin_points(
+        source.vertices, w, rigged.pose_to_rest, normals=source.normals, device=device
+    )
+    return rigged, dataclasses.replace(source, vertices=pts, normals=nrm)

@@ -59,6 +59,7 @@ class NetConfig:
     fine: StageConfig = field(default_factory=StageConfig)
     weight_width: int = 128
     weight_heads: int = 4
+    weight_mlp_ratio: int = 2
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -71,6 +72,7 @@ class NetConfig:
             fine=StageConfig(**d["fine"]),
             weight_width=d["weight_width"],
             weight_heads=d["weight_heads"],
+            weight_mlp_ratio=d["weight_mlp_ratio"],
         )
 
 
@@ -145,10 +147,9 @@ class CoarseNet(nn.Module):
         kvs = [blk.context(lat) for blk in self.blocks]
         for blk, kv in zip(self.blocks, kvs, strict=True):
             x = blk(x, kv=kv)
-        x = self.norm(x)
-        heads = self.bone_head(x[:, :NUM_BONES]).float()
-        frame = rotation_from_6d(self.frame_head(x[:, NUM_BONES]).float())
-        return heads, frame
+        x = self.norm(x).float()
+        with torch.autocast(x.device.type, enabled=False):  # coordinates in fp32
+            return self.bone_head(x[:, :NUM_BONES]), rotation_from_6d(self.frame_head(x[:, NUM_BONES]))
 
 
 class BoneDecoder(nn.Module):
@@ -174,7 +175,8 @@ class BoneDecoder(nn.Module):
         for blk, kv in zip(self.blocks, kvs, strict=True):
             x = blk(x, mask=self.mask, kv=kv)
         x = self.norm(x)
-        return x, self.head(x).float() + self.bias
+        with torch.autocast(x.device.type, enabled=False):  # coordinates in fp32
+            return x, self.head(x.float()) + self.bias
 
     def forward(
         self, latents: torch.Tensor, teacher: torch.Tensor | None = None
@@ -202,13 +204,14 @@ class WeightDecoder(nn.Module):
     """Per-point blend-weight logits from the point, its offsets to the predicted bone
     segments, the shape latents and the bone tokens."""
 
-    def __init__(self, width: int, heads: int, ctx_width: int) -> None:
+    def __init__(self, width: int, heads: int, ctx_width: int, mlp_ratio: int) -> None:
         super().__init__()
         self.encoding = FourierEncoding()
         self.embed = NormalAttention(width, heads, self.encoding)
         self.skeleton = nn.Linear(NUM_BONES * 5, width)
-        self.latent_block = Block(width, heads, cross=True, self_attn=False, ctx_dim=ctx_width)
-        self.bone_block = Block(width, heads, cross=True, self_attn=False, ctx_dim=ctx_width)
+        blocks = {"cross": True, "self_attn": False, "ctx_dim": ctx_width, "mlp_ratio": mlp_ratio}
+        self.latent_block = Block(width, heads, **blocks)
+        self.bone_block = Block(width, heads, **blocks)
         self.norm = nn.LayerNorm(width)
         self.head = nn.Linear(width, NUM_BONES)
         self.distance_gain = nn.Parameter(torch.tensor(10.0))
@@ -231,17 +234,18 @@ class WeightDecoder(nn.Module):
         h = h + self.skeleton(seg.flatten(-2).to(h.dtype))
         h = self.latent_block(h, kv=context[0])
         h = self.bone_block(h, kv=context[1])
-        return self.head(self.norm(h)).float() - self.distance_gain * seg[..., 3]
+        with torch.autocast(h.device.type, enabled=False):
+            return self.head(self.norm(h).float()) - self.distance_gain * seg[..., 3]
 
 
 class FineNet(nn.Module):
     """Working-frame points (+ normals) -> bones, pose-to-rest rotations, blend weights."""
 
-    def __init__(self, cfg: StageConfig, weight_width: int, weight_heads: int) -> None:
+    def __init__(self, cfg: StageConfig, weight_width: int, weight_heads: int, weight_mlp_ratio: int) -> None:
         super().__init__()
         self.encoder = ShapeEncoder(cfg, use_normals=True)
         self.bones = BoneDecoder(cfg, self.encoder.encoding)
-        self.weights = WeightDecoder(weight_width, weight_heads, cfg.width)
+        self.weights = WeightDecoder(weight_width, weight_heads, cfg.width, weight_mlp_ratio)
 
     def forward(
         self,
@@ -283,4 +287,5 @@ class RigModel(nn.Module):
         super().__init__()
         self.cfg = cfg or NetConfig()
         self.coarse = CoarseNet(self.cfg.coarse)
-        self.fine = FineNet(self.cfg.fine, self.cfg.weight_width, self.cfg.weight_heads)
+        c = self.cfg
+        self.fine = FineNet(c.fine, c.weight_width, c.weight_heads, c.weight_mlp_ratio)

@@ -87,6 +87,7 @@ def make_targets(
     num_fine: int,
     aug: Augment | None = None,
     generator: torch.Generator | None = None,
+    num_uniform: int | None = None,
 ) -> Targets:
     """Factory batch -> :class:`Targets`.
 
@@ -94,17 +95,20 @@ def make_targets(
     frame (P >= num_fine), ``weights`` (B, P, 52), posed ``heads``/``tails`` (B, 52, 3)
     in the input frame, ``rest_heads``/``rest_tails`` (B, 52, 3) and ``rest_points``
     (B, P, 3) in the canonical rest frame, and ``pose_to_rest`` (B, 52, 4, 4) mapping
-    the input frame to the rest frame per bone (a similarity).
+    the input frame to the rest frame per bone (a similarity). The first ``num_uniform``
+    points (default: all) are area-uniform; any after them were sampled near the hands
+    and only feed the hand cubes.
     """
     aug = aug or Augment()
     pts = sample["points"].float()
     b, p, _ = pts.shape
+    u = num_uniform or p
     dev = pts.device
-    centre, scale = centre_and_scale(pts)
+    centre, scale = centre_and_scale(pts[:, :u])
     norm = (pts - centre[:, None]) / scale[:, None, None]
 
-    # Coarse stage: a random subset in the PCA frame.
-    sub = torch.rand(b, p, device=dev, generator=generator).argsort(-1)[:, :num_coarse]
+    # Coarse stage: a random subset of the uniform points in the PCA frame.
+    sub = torch.rand(b, u, device=dev, generator=generator).argsort(-1)[:, :num_coarse]
     coarse = gather_points(norm, sub)
     pca = pca_frame(coarse)
     p2r = sample["pose_to_rest"].float()
@@ -133,7 +137,7 @@ def make_targets(
     if aug.hand_jitter > 0:
         hands = hands + aug.hand_jitter * torch.randn(hands.shape, device=dev, generator=generator)
     pts_w = _rotate(norm, w)
-    idx = hand_focus_indices(pts_w, hands, num_fine, generator=generator)
+    idx = hand_focus_indices(pts_w, hands, num_fine, generator=generator, num_uniform=u)
     normals = _rotate(gather_points(sample["normals"].float(), idx), w)
     rotations = rot @ hips.transpose(1, 2)[:, None] @ noise.transpose(1, 2)[:, None]
     rest_heads, rest_tails = to_rest(sample["rest_heads"]), to_rest(sample["rest_tails"])

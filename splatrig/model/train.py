@@ -30,8 +30,8 @@ from torch import nn
 from .losses import coarse_loss, fine_loss, metrics
 from .network import POSED_HEAD, POSED_TAIL, NetConfig, RigModel
 from .postprocess import densify, postprocess
-from .targets import TRAIN_AUGMENT, Augment, Targets, make_targets
-from .weights_io import load_weights, save_sharded, save_weights
+from .targets import TRAIN_AUGMENT, Targets, make_targets
+from .weights_io import load_weights, save_sharded
 
 VAL_SEED = 10**9
 SKELETON_NOISE = 0.02  # std (normalised units) of the skeleton the weight decoder trains on
@@ -51,7 +51,8 @@ class TrainStep(nn.Module):
         noisy = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
         ctx = fine.weights.context(lat, tokens)
         logits = fine.weights(t.points, t.normals, noisy[..., POSED_HEAD], noisy[..., POSED_TAIL], ctx)
-        return {**coarse_loss(heads, frame, t), **fine_loss(out, logits, t)}
+        with torch.autocast(t.points.device.type, enabled=False):  # losses in fp32
+            return {**coarse_loss(heads, frame, t), **fine_loss(out.float(), logits.float(), t)}
 
 
 @torch.no_grad()
@@ -61,8 +62,9 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     lat, tokens, out = model.fine(t.points, t.normals)
     ctx = model.fine.weights.context(lat, tokens)
     logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
-    w = densify(*postprocess(logits.softmax(-1)))
-    return metrics(frame, out, w, t)
+    with torch.autocast(t.points.device.type, enabled=False):
+        w = densify(*postprocess(logits.float().softmax(-1)))
+        return metrics(frame.float(), out.float(), w, t)
 
 
 def lr_at(progress: float, base: float, warmup: float) -> float:
@@ -86,13 +88,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--pool", type=int, default=8192, help="factory points per sample (hand sample drawn from them)"
     )
+    p.add_argument("--hand-share", type=float, default=0.25, help="share of the pool sampled on the hands")
     p.add_argument("--reuse", type=int, default=1, help="steps per generated batch (fresh augmentation each)")
     p.add_argument("--lr", type=float, default=5e-4)
     p.add_argument("--warmup", type=float, default=0.04, help="share of the budget")
     p.add_argument("--val-every", type=int, default=250)
     p.add_argument("--val-batches", type=int, default=4)
     p.add_argument("--init", nargs="*", default=None, help="fp32 weight shards to start from")
-    p.add_argument("--export", default=None, help="write fp16 weights here at the end")
+    p.add_argument("--export", default=None, help="write fp16 weight shards PREFIX.i.safetensors at the end")
     p.add_argument("--variety", default="", help="factory keyword arguments, k=v,k=v (floats)")
     return p.parse_args(argv)
 
@@ -136,13 +139,16 @@ def main(argv: list[str] | None = None) -> None:
     if ddp:
         step_fn = nn.parallel.DistributedDataParallel(step_fn, device_ids=[device.index])
     gen = generator_cls(args.asset, device)
-    variety = _variety(args.variety)
+    variety = {"hand_share": args.hand_share, **_variety(args.variety)}
+    uniform = args.pool - round(args.hand_share * args.pool)
     amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda")
     nc, nf = cfg.coarse.num_points, cfg.fine.num_points
 
     val_set = (
         [
-            make_targets(gen.sample(args.batch, args.pool, seed=VAL_SEED + i, **variety), nc, nf, Augment())
+            make_targets(
+                gen.sample(args.batch, args.pool, seed=VAL_SEED + i, **variety), nc, nf, None, None, uniform
+            )
             for i in range(args.val_batches)
         ]
         if rank == 0
@@ -171,7 +177,6 @@ def main(argv: list[str] | None = None) -> None:
     def checkpoint() -> None:
         if rank == 0:
             torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
-            save_sharded(model, out_dir / "model", notes=dict(state))
 
     budget = args.budget_min * 60
     stop = (args.stop_min or args.budget_min) * 60
@@ -186,7 +191,7 @@ def main(argv: list[str] | None = None) -> None:
             g["lr"] = lr
         if state["step"] % args.reuse == 0:
             batch = gen.sample(args.batch, args.pool, seed=state["step"] * world + rank, **variety)
-        t = make_targets(batch, nc, nf, TRAIN_AUGMENT)
+        t = make_targets(batch, nc, nf, TRAIN_AUGMENT, num_uniform=uniform)
         with amp:
             terms = step_fn(t)
         loss = sum(terms.values())
@@ -215,7 +220,7 @@ def main(argv: list[str] | None = None) -> None:
         validate(torch.stack(losses).mean().item() if losses else float("nan"), rate, lr)
     checkpoint()
     if args.export and rank == 0:
-        save_weights(model, args.export, notes={k: state[k] for k in state})
+        save_sharded(model, args.export, notes=dict(state), dtype=torch.float16)
     if ddp:
         dist.destroy_process_group()
 

@@ -2,8 +2,10 @@
 
 The shipped file (``splatrig/weights/rignet.safetensors``) holds fp16 tensors and, in
 its metadata, the :class:`~splatrig.model.network.NetConfig` as JSON plus free-form
-release notes. Training checkpoints use the same format in fp32, split into shards of at
-most ``max_bytes`` each so they fit through small file-transfer limits.
+release notes. The same format also comes split into shards of at most ``max_bytes``
+each (:func:`save_sharded`), so weights fit through small file-transfer limits. (The
+training loop's own resumable checkpoint, with optimizer state, is a torch file in its
+run folder and never shipped.)
 """
 
 from __future__ import annotations
@@ -34,16 +36,20 @@ def save_weights(
 
 
 def save_sharded(
-    model: RigModel, prefix: str | os.PathLike, max_bytes: int = 15 << 20, notes: dict | None = None
+    model: RigModel,
+    prefix: str | os.PathLike,
+    max_bytes: int = 15 << 20,
+    notes: dict | None = None,
+    dtype: torch.dtype = torch.float32,
 ) -> list[Path]:
-    """fp32 parameters in files ``{prefix}.{i}.safetensors`` of at most ``max_bytes`` each."""
+    """Parameters (cast to ``dtype``) in files ``{prefix}.{i}.safetensors`` of at most ``max_bytes`` each."""
     from safetensors.torch import save_file
 
-    state = {k: v.detach().float().cpu().contiguous() for k, v in model.state_dict().items()}
+    state = {k: v.detach().to("cpu", dtype).contiguous() for k, v in model.state_dict().items()}
     shards: list[dict[str, torch.Tensor]] = [{}]
     size = 0
     for k, v in state.items():
-        nbytes = v.numel() * 4
+        nbytes = v.numel() * v.element_size()
         if size + nbytes > max_bytes and shards[-1]:
             shards.append({})
             size = 0

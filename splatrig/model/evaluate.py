@@ -1,0 +1,129 @@
+"""End-to-end validation of the rigging pipeline on held-out synthetic characters.
+
+Each character comes from the factory with a fixed seed that training never uses, in a
+random orientation, scale and offset; the full pipeline (:class:`~.infer.Rigger`: coarse
+frame, hand resampling, fine stage, weights, post-processing) rigs it, and the result
+is compared with the ground truth in the input's frame::
+
+    python -m splatrig.model.evaluate --asset runs/factory_asset.safetensors --n 64 --device cuda
+
+Metrics per character (the issue's targets): per-bone joint error (mean head/tail
+distance, % of height), weight error (mean ½ L1), pose-to-rest vertex error (predicted
+rest vs true rest, same canonical convention, % of height, no alignment), and the
+canonical-frame angle error (degrees). ``--splat-normals`` gives the pipeline
+sign-scrambled normals, as a splat's shortest axis would be.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+
+import numpy as np
+import torch
+
+from .infer import Rigger, ShapeInput
+
+HELD_OUT_SEED = 2 * 10**9
+METRICS = ("joint_pct", "weight_err", "pose_to_rest_pct", "frame_deg", "seconds")
+
+
+def score(pred, sample: dict[str, torch.Tensor]) -> dict[str, float]:
+    """Metrics of one prediction (:class:`~.infer.Prediction`) against a factory sample (B = 1)."""
+    s = {k: v[0].double().cpu().numpy() for k, v in sample.items() if v.is_floating_point()}
+    unit = s["input_scale"]
+    height = s["height"] * unit
+    rig = pred.rig
+    joint = 0.5 * (
+        np.linalg.norm(rig.heads - s["heads"], axis=-1) + np.linalg.norm(rig.tails - s["tails"], axis=-1)
+    )
+    weight = 0.5 * np.abs(rig.dense_weights() - s["weights"]).sum(-1).mean()
+    rest = np.linalg.norm(pred.rest_queries / unit - s["rest_points"], axis=-1).mean() / s["height"]
+    r_pred = rig.canonical_from_input[:3, :3].astype(np.float64)
+    r_true = s["canonical_from_input"][:3, :3] * unit
+    cos = np.clip((np.trace(r_pred.T @ r_true) - 1) / 2, -1.0, 1.0)
+    return {
+        "joint_pct": float(100 * joint.mean() / height),
+        "weight_err": float(weight),
+        "pose_to_rest_pct": float(100 * rest),
+        "frame_deg": float(np.degrees(np.arccos(cos))),
+    }
+
+
+def evaluate(
+    rigger: Rigger,
+    generator,
+    n: int,
+    num_points: int = 8192,
+    splat_normals: bool = False,
+    seed: int = HELD_OUT_SEED,
+    **variety,
+) -> list[dict[str, float]]:
+    """Score ``n`` held-out characters; one row of metrics and subset labels each."""
+    rows = []
+    for i in range(n):
+        s = generator.sample(1, num_points, seed=seed + i, **variety)
+        pts = s["points"][0].cpu().numpy()
+        nrm = s["normals"][0].cpu().numpy()
+        if splat_normals:
+            nrm = nrm * np.random.default_rng(i).choice([-1.0, 1.0], size=(len(nrm), 1)).astype(np.float32)
+        if rigger.device.type == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        pred = rigger.rig_points(ShapeInput(pts, nrm, pts, nrm, oriented=not splat_normals))
+        seconds = time.perf_counter() - t0
+        row = {**score(pred, s), "seconds": seconds}
+        row["pose"] = ("t", "a", "random", "bank")[int(s["pose_kind"][0])]
+        row["clothed"] = int(s["items"][0, 0] > 0)
+        row["stylised"] = int(s["stylised"][0])
+        rows.append(row)
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """Mean metrics over all rows and over the subsets (posed, rest-pose, clothed, stylised)."""
+    groups = {
+        "all": rows,
+        "t_or_a_pose": [r for r in rows if r["pose"] in ("t", "a")],
+        "posed": [r for r in rows if r["pose"] in ("random", "bank")],
+        "clothed": [r for r in rows if r["clothed"]],
+        "bare": [r for r in rows if not r["clothed"]],
+        "stylised": [r for r in rows if r["stylised"]],
+    }
+    return {
+        name: {"n": len(g), **{m: float(np.mean([r[m] for r in g])) for m in METRICS}}
+        for name, g in groups.items()
+        if g
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--asset", required=True)
+    p.add_argument(
+        "--weights", nargs="*", default=None, help="weights file or fp32 shards (default: shipped)"
+    )
+    p.add_argument("--n", type=int, default=64)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--splat-normals", action="store_true")
+    p.add_argument("--csv", default=None, help="write the per-character rows here")
+    args = p.parse_args(argv)
+    from ..factory.generator import TorchGenerator
+
+    rigger = Rigger(args.weights or None, device=args.device)
+    gen = TorchGenerator(args.asset, args.device)
+    warm = np.random.default_rng(0).normal(size=(2048, 3)).astype(np.float32)
+    rigger.rig_points(ShapeInput(warm, None, warm, None))  # first-call set-up out of the timings
+    rows = evaluate(rigger, gen, args.n, splat_normals=args.splat_normals)
+    if args.csv:
+        with open(args.csv, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    for name, m in summarise(rows).items():
+        print(f"{name:12s} " + " ".join(f"{k}={v:.4g}" for k, v in m.items()), flush=True)
+
+
+if __name__ == "__main__":
+    main()
