@@ -1,0 +1,115 @@
+"""Mesh input (OBJ, GLB, PLY) and the splat-or-mesh decision of load_input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import plyfile
+import pytest
+import trimesh
+
+from splatrig import Gaussians, Mesh, SplatrigError, load_input, load_mesh, save_ply
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+CHARACTERS = SHARED / "data" / "characters"
+
+TETRA_V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+TETRA_F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+
+
+def test_obj_with_uv(tmp_path: Path) -> None:
+    text = "\n".join(
+        [*(f"v {x} {y} {z}" for x, y, z in TETRA_V), *(f"vt {u} 0.5" for u in (0.0, 0.25, 0.5, 1.0))]
+        + [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in TETRA_F]
+    )
+    (tmp_path / "tetra.obj").write_text(text + "\n")
+    m = load_mesh(tmp_path / "tetra.obj")
+    assert m.vertices.dtype == np.float32 and m.faces.dtype == np.int64
+    assert np.array_equal(m.vertices, TETRA_V.astype(np.float32))
+    assert np.array_equal(m.faces, TETRA_F)
+    assert m.uv is not None and np.allclose(np.sort(m.uv[:, 0]), [0, 0.25, 0.5, 1.0])
+    assert np.allclose(np.linalg.norm(m.normals, axis=1), 1, atol=1e-5)
+    assert np.allclose(m.bounds, [[0, 0, 0], [1, 1, 1]]) and isinstance(m.source, trimesh.Trimesh)
+
+
+def test_glb_scene_bakes_node_transforms(tmp_path: Path) -> None:
+    scene = trimesh.Scene()
+    shift = np.eye(4)
+    shift[:3, 3] = [10, 0, 0]
+    scene.add_geometry(trimesh.Trimesh(TETRA_V, TETRA_F, process=False), node_name="a")
+    scene.add_geometry(trimesh.Trimesh(TETRA_V, TETRA_F, process=False), node_name="b", transform=shift)
+    scene.export(tmp_path / "two.glb")
+    m = load_mesh(tmp_path / "two.glb")
+    assert m.vertices.shape == (8, 3) and m.faces.shape == (8, 3)
+    assert np.allclose(m.bounds, [[0, 0, 0], [11, 1, 1]])
+    assert m.faces.max() == 7  # the second copy's faces index its own vertices
+
+
+def test_mesh_ply_is_a_mesh_and_splat_ply_is_splats(tmp_path: Path) -> None:
+    trimesh.Trimesh(TETRA_V, TETRA_F, process=False).export(tmp_path / "mesh.ply")
+    assert isinstance(load_input(tmp_path / "mesh.ply"), Mesh)
+    save_ply(Gaussians.from_arrays(TETRA_V), tmp_path / "splats.ply")
+    splats = load_input(tmp_path / "splats.ply")
+    assert isinstance(splats, Gaussians) and len(splats) == 4
+    trimesh.Trimesh(TETRA_V, TETRA_F, process=False).export(tmp_path / "mesh.obj")
+    assert isinstance(load_input(tmp_path / "mesh.obj"), Mesh)
+
+
+def test_incomplete_splat_ply_is_reported_as_splats(tmp_path: Path) -> None:
+    table = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("opacity", "f4")])
+    plyfile.PlyData([plyfile.PlyElement.describe(table, "vertex")]).write(str(tmp_path / "half.ply"))
+    with pytest.raises(SplatrigError, match="missing vertex properties"):
+        load_input(tmp_path / "half.ply")
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "problem"),
+    [
+        ("empty.obj", b"", "no triangles"),
+        ("points.obj", b"v 0 0 0\nv 1 0 0\n", "no triangles"),
+        ("garbage.glb", b"glTF\x02\x00\x00\x00garbage-garbage-garbage", "GLB"),
+        ("noise.gltf", b"{ not json", "glTF"),
+        ("junk.stl", b"\x00" * 10, "no triangles"),
+        ("dangling.obj", b"v 0 0 0\nf 1 2 3\n", "cannot read as a mesh"),
+        ("nan.obj", b"v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n", "NaN"),
+    ],
+)
+def test_unreadable_meshes(tmp_path: Path, name: str, content: bytes, problem: str) -> None:
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(SplatrigError, match=problem) as info:
+        load_mesh(tmp_path / name)
+    assert str(tmp_path / name) in str(info.value)
+
+
+def test_point_cloud_ply(tmp_path: Path) -> None:
+    trimesh.PointCloud(TETRA_V).export(tmp_path / "cloud.ply")
+    with pytest.raises(SplatrigError, match="no triangles"):
+        load_input(tmp_path / "cloud.ply")
+
+
+def test_missing_mesh(tmp_path: Path) -> None:
+    with pytest.raises(SplatrigError, match="no such file"):
+        load_mesh(tmp_path / "absent.glb")
+
+
+def test_skinned_glb_is_placed_in_its_bind_pose() -> None:
+    """CesiumMan's skinned node sits under a Z-up node; glTF ignores a skinned node's own
+    transform, so the character must stand along +Y (1.51 m), as glTF viewers show it."""
+    path = CHARACTERS / "cesiumman.glb"
+    if not path.exists():
+        pytest.skip(f"shared character data not found at {CHARACTERS}")
+    m = load_mesh(path)
+    extent = m.bounds[1] - m.bounds[0]
+    assert np.argmax(extent) == 1 and 1.4 < extent[1] < 1.6 and abs(m.bounds[0, 1]) < 0.01
+    naive = trimesh.load_scene(path).to_mesh()  # trimesh alone bakes the Z-up node in
+    assert np.argmax(naive.extents) != 1
+    assert np.allclose(
+        m.vertices, np.asarray(naive.vertices, np.float32) @ _rotation_x_minus_90().T, atol=1e-4
+    )
+    assert m.uv is not None and len(m.uv) == len(m.vertices)
+
+
+def _rotation_x_minus_90() -> np.ndarray:
+    """Maps CesiumMan's naive (Z-up node applied twice) frame back: (x, y, z) -> (x, -z, y)."""
+    return np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=np.float32)
