@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from splatrig.kernels.reference import dqs_points
 
 from splatrig import quaternion as Q
 from splatrig import skeleton as S
-from splatrig.export.bind import blend_dual_quaternions
 from splatrig.gaussians import Gaussians
 from splatrig.retarget import Clip
 from splatrig.rigfile import Rig
@@ -85,9 +85,7 @@ def make_character(
     pose_to_rest = np.linalg.inv(skin)
     weights = np.concatenate(val)
     indices = np.concatenate(idx)
-    blend = Q.dual_to_matrix(blend_dual_quaternions(Q.dual_from_matrix(skin), indices, weights))
-    posed = np.einsum("nij,nj->ni", blend[:, :3, :3], rest) + blend[:, :3, 3]
-    posed_normals = np.einsum("nij,nj->ni", blend[:, :3, :3], np.concatenate(nrm))
+    posed, posed_normals = (a[0] for a in dqs_points(rest, np.concatenate(nrm), indices, weights, skin[None]))
     rig = Rig(
         heads=(skin[:, :3, :3] @ heads[:, :, None])[:, :, 0] + skin[:, :3, 3],
         tails=(skin[:, :3, :3] @ tails[:, :, None])[:, :, 0] + skin[:, :3, 3],

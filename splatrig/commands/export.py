@@ -100,6 +100,7 @@ def _splat_frames(args: argparse.Namespace, rig, clip, out: Path) -> int:
         write,
         suffix=FRAME_SUFFIX[args.format],
         output_frame=args.frame,
+        settings={"format": args.format, "method": "dqs"},
         source=clip.source,
         resume=False,
         progress=not args.quiet,

@@ -1,10 +1,10 @@
 """Rigged mesh to glTF 2.0 binary (``.glb``): skin, 52 Mixamo joints, optional motion.
 
 Bind pose: **the T-pose rest**. The mesh's vertices (and normals) are moved from the
-input pose to the rig's canonical T-pose by :func:`splatrig.export.bind.points_to_rest`
-before writing, so the file opens in a T-pose in every tool. The canonical frame is the
-glTF one (+Y up, facing +Z, left = +X); lengths stay in the rig's units (glTF reads
-them as metres).
+input pose to the rig's canonical T-pose by dual-quaternion skinning with the rig's
+``pose_to_rest`` transforms (:func:`splatrig.skinning.skin_points`) before writing, so
+the file opens in a T-pose in every tool. The canonical frame is the glTF one (+Y up,
+facing +Z, left = +X); lengths stay in the rig's units (glTF reads them as metres).
 
 Document layout:
 
@@ -41,7 +41,6 @@ from ..errors import SplatrigError
 from ..retarget import Clip
 from ..rigfile import Rig
 from ..skeleton import BONE_NAMES, NUM_BONES, PARENTS, check_bone_array, children, full_name
-from .bind import points_to_rest
 from .gltf_binary import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder
 from .influences import top_influences
 
@@ -157,6 +156,22 @@ def _unit_normals(normals: np.ndarray | None, count: int) -> np.ndarray | None:
     return np.where(length > 1e-8, n / np.maximum(length, 1e-12), [0.0, 1.0, 0.0])
 
 
+def _to_rest(
+    rig: Rig, vertices: np.ndarray, normals: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Input-pose vertices (and unit normals) -> the T-pose, by the rig's DQ skinning."""
+    from ..skinning import skin_points
+
+    weights = (rig.weight_indices, rig.weight_values)
+    p2r = rig.pose_to_rest.astype(np.float32)
+    if normals is None:
+        return skin_points(vertices.astype(np.float32), weights, p2r), None
+    rest, rest_normals = skin_points(
+        vertices.astype(np.float32), weights, p2r, normals=normals.astype(np.float32)
+    )
+    return rest, _unit_normals(rest_normals, len(vertices))
+
+
 def _add_mesh(gltf: GltfBuilder, rig: Rig, mesh: MeshLike, name: str) -> None:
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces)
@@ -174,7 +189,7 @@ def _add_mesh(gltf: GltfBuilder, rig: Rig, mesh: MeshLike, name: str) -> None:
             f"mesh faces {faces.shape} are not triangles indexing its {len(vertices)} vertices"
         )
     normals = _unit_normals(getattr(mesh, "normals", None), len(vertices))
-    rest, rest_normals = points_to_rest(rig, vertices, normals)
+    rest, rest_normals = _to_rest(rig, vertices, normals)
     joints, weights = top_influences(rig)
     attrs = {
         "POSITION": gltf.add_accessor(rest.astype(np.float32), ARRAY_BUFFER, bounds=True),
