@@ -176,7 +176,7 @@ def _lookup(name: str, table: dict[str, str]) -> str | None:
     return mix if central else side + mix
 
 
-def _match_scheme(names: list[str], scheme: str) -> list[tuple[str | None, int]]:
+def match_names(names: list[str], scheme: str) -> list[tuple[str | None, int]]:
     """Per joint: (Mixamo bone or None, priority) under one naming scheme."""
     out: list[tuple[str | None, int]] = []
     for raw in names:
@@ -246,7 +246,7 @@ def _detect(character: SkinnedCharacter) -> tuple[str, dict[int, int]]:
         return "vrm", _vrm_bones(character)
     best: tuple[str, dict[int, int]] = ("none", {})
     for scheme in ("mixamo", "unreal", "rigify"):
-        found = _resolve(character, _match_scheme(character.joint_names, scheme))
+        found = _resolve(character, match_names(character.joint_names, scheme))
         if len(found) > len(best[1]):
             best = (scheme, found)
     return best

@@ -263,35 +263,62 @@ def posed_case(truth: CharacterTruth, animation: int, time: float) -> Case:
     )
 
 
-def splat_case(truth: CharacterTruth, seed: int = 0) -> Case | None:
-    """The bind pose as splats via ``splatrig.factory.splats.mesh_to_splats``; None if unavailable.
+def splat_case(truth: CharacterTruth, num_splats: int = 20000, seed: int = 0) -> Case | None:
+    """The bind pose as capture-like splats from the factory (``splatify`` + ``mesh_to_splats``).
 
-    Each splat takes the ground truth of its nearest surface point (barycentric
-    interpolation of the vertex weights and bind positions).
+    The mesh is sampled (2× oversampled, as the factory expects) with ground-truth
+    weights interpolated barycentrically; the factory keeps the labels of the splats it
+    keeps (uneven density, interior splats). Floaters are left out: they have no ground
+    truth. Returns None when the factory's splat module is not available.
     """
     try:
-        from ..factory.splats import mesh_to_splats
+        import torch
+
+        from ..factory import splats as factory_splats
     except ImportError:
         return None
     import trimesh
 
     c = truth.character
-    gaussians = mesh_to_splats(c.vertices, c.faces, seed=seed)
-    means = np.asarray(gaussians.means, dtype=np.float64)
     mesh = trimesh.Trimesh(c.vertices, c.faces, process=False)
-    closest, _, tri = trimesh.proximity.closest_point(mesh, means)
-    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[tri], closest)
-    corner = c.faces[tri]
-    weights = np.einsum("nk,nkb->nb", bary, truth.weights[corner])
-    weights = np.clip(weights, 0.0, None)
-    weights /= weights.sum(1, keepdims=True)
+    pts, tri = trimesh.sample.sample_surface(mesh, 2 * num_splats, seed=seed)
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[tri], pts)
+    weights = np.einsum("nk,nkb->nb", bary, truth.weights[c.faces[tri]])
+    normals = mesh.face_normals[tri]
+
+    def batch(a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a, dtype=np.float32))[None]
+
+    dq = np.zeros((NUM_BONES, 8))
+    dq[:, 0] = 1.0
+    sample = {k: torch.zeros(1) for k in getattr(factory_splats, "_PER_CHARACTER", ())}
+    sample |= {
+        "points": batch(pts),
+        "normals": batch(normals),
+        "weights": batch(weights),
+        "rest_points": batch(pts),
+        "rest_normals": batch(normals),
+        "part": torch.zeros((1, len(pts)), dtype=torch.long),
+        "input_scale": torch.ones(1),
+        "surface_area": torch.tensor([float(mesh.area)]),
+        "canonical_from_input": batch(np.eye(4)),
+        "pose_to_rest_dq": batch(dq),
+    }
+    try:
+        out = factory_splats.splatify(sample, num_splats, seed=seed, floater_share=0.0)
+        gaussians = factory_splats.mesh_to_splats(out)
+    except (KeyError, TypeError, ValueError, RuntimeError):
+        return None
+    means = np.asarray(gaussians.means, dtype=np.float64)
+    w = np.clip(out["weights"][0].double().numpy(), 0.0, None)
+    w /= w.sum(1, keepdims=True)
     identity = np.tile(np.eye(4), (NUM_BONES, 1, 1))
     return make_case(
         truth,
         f"{truth.name}/splats",
         means,
         None,
-        weights,
+        w,
         means,
         identity,
         gaussians=gaussians,

@@ -65,20 +65,15 @@ def _ours(case: Case) -> Prediction:
     if case.gaussians is not None:
         target = case.gaussians
     else:
-        normals = np.zeros_like(case.points, dtype=np.float32)
-        target = Mesh(
-            vertices=case.points.astype(np.float32),
-            faces=case.faces,
-            normals=normals,
-            uv=None,
-            source=None,
-            path=None,
-        )
+        import trimesh
+
+        normals = trimesh.Trimesh(case.points, case.faces, process=False).vertex_normals
+        target = Mesh(case.points.astype(np.float32), case.faces, normals.astype(np.float32))
     try:
-        out = rig_fn(target)
+        rigged, _ = rig_fn(target, rest=False)
     except (SplatrigError, FileNotFoundError, RuntimeError) as e:
         raise BaselineUnavailable(f"splatrig.rig failed ({e})") from None
-    return Prediction.from_rig(getattr(out, "rig", out))
+    return Prediction.from_rig(rigged)
 
 
 def _weights_method(fn: Callable[[Case], np.ndarray], mesh_only: bool) -> Callable[[Case], Prediction]:

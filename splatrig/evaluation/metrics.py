@@ -111,7 +111,7 @@ def local_shape_diameter(
     origins = np.repeat(joints, SHAPE_DIAMETER_RAYS, axis=0)
     locs, ray_idx, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=True)
     first = np.full(len(origins), np.inf)
-    np.minimum.at(first, ray_idx, np.linalg.norm(locs - origins[ray_idx], axis=1))
+    np.minimum.at(first, ray_idx, np.linalg.norm(np.reshape(locs, (-1, 3)) - origins[ray_idx], axis=1))
     first = first.reshape(len(joints), SHAPE_DIAMETER_RAYS)
     hit = np.isfinite(first)
     total = np.where(hit, first, 0.0).sum(1)

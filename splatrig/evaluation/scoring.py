@@ -55,12 +55,14 @@ class Prediction:
         return cls(rig.heads, rig.tails, rig.pose_to_rest, rig.dense_weights().astype(np.float64))
 
     @classmethod
-    def with_true_skeleton(cls, case: Case, weights: np.ndarray) -> Prediction:
-        """A weights-only method on the ground-truth skeleton and pose-to-rest."""
+    def with_true_skeleton(cls, case: Case, weights: np.ndarray, skeleton_given: bool = True) -> Prediction:
+        """A weights-only method on the ground-truth skeleton and pose-to-rest.
+
+        With ``case.weights`` and ``skeleton_given=False`` this is the ground-truth rig itself.
+        """
         heads = fill_absent(case.heads, case.present)
-        return cls(
-            heads, fill_absent(case.tails, case.present), case.pose_to_rest, weights, skeleton_given=True
-        )
+        tails = fill_absent(case.tails, case.present)
+        return cls(heads, tails, case.pose_to_rest, weights, skeleton_given=skeleton_given)
 
 
 def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
