@@ -67,21 +67,25 @@ def select_frames(
 class Progress:
     """A one-line progress bar on ``stream`` (stderr), redrawn at most 10 times a second."""
 
-    def __init__(self, total: int, label: str = "", stream: TextIO | None = None, width: int = 30) -> None:
+    def __init__(
+        self, total: int, label: str = "", *, done: int = 0, stream: TextIO | None = None, width: int = 30
+    ) -> None:
+        """``done`` items are complete already (resumed) and do not count toward the rate."""
         self.total, self.label, self.width = max(total, 1), label, width
         self.stream = sys.stderr if stream is None else stream
         self.start = time.monotonic()
         self.last = 0.0
-        self.done = 0
+        self.done = self.initial = done
+        self.shown = -1
 
     def update(self, done: int) -> None:
         self.done = done
         now = time.monotonic()
         if done < self.total and now - self.last < 0.1:
             return
-        self.last = now
+        self.last, self.shown = now, done
         filled = int(self.width * done / self.total)
-        rate = done / max(now - self.start, 1e-9)
+        rate = (done - self.initial) / max(now - self.start, 1e-9)
         eta = (self.total - done) / rate if rate > 0 else float("inf")
         self.stream.write(
             f"\r{self.label}[{'#' * filled}{'.' * (self.width - filled)}] {done}/{self.total} "
@@ -90,7 +94,9 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
-        self.update(self.total if self.done >= self.total else self.done)
+        if self.shown != self.done:
+            self.last = 0.0
+            self.update(self.done)
         self.stream.write("\n")
         self.stream.flush()
 
@@ -184,8 +190,8 @@ def write_frames(
             if p not in paths:
                 p.unlink()
     todo = [i for i, p in enumerate(paths) if not (resuming and p.is_file() and p.stat().st_size > 0)]
-    bar = Progress(len(paths), f"{out_dir.name}: ") if progress else None
     done = len(paths) - len(todo)
+    bar = Progress(len(paths), f"{out_dir.name}: ", done=done) if progress else None
     try:
         for i in todo:
             write(i, paths[i])
