@@ -31,6 +31,10 @@ def atomic_path(path: str | os.PathLike, protect: tuple[str | os.PathLike, ...] 
     os.close(fd)
     try:
         yield Path(tmp)
+        # mkstemp makes 0600 files; give the output the permissions a plain open() would.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

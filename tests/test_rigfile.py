@@ -37,3 +37,15 @@ def test_bad_rigs_name_the_problem(tmp_path):
         load_rig(junk)
     with pytest.raises(SplatrigError, match="no such"):
         load_rig(tmp_path / "missing.rig.safetensors")
+
+
+def test_outputs_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    path = tmp_path / "p.rig.safetensors"
+    save_rig(_rig(), path)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
