@@ -199,3 +199,31 @@ def test_torch_body_matches_anny(gen):
         lc[0, labels.index(k)] = val
     mine = gen.body.rest_vertices(torch.tensor([[pheno[k] for k in gen.body.phenotype_labels]]), lc)[0]
     assert (mine - ref).norm(dim=-1).max() < 1e-3  # PCA truncation + fp16 storage
+
+
+def test_splats_keep_exact_labels_and_look_like_a_capture(gen):
+    from splatrig.factory.splats import mesh_to_splats, splatify
+
+    s = gen.sample(2, 2048, seed=5)
+    sp = splatify(s, 1024, seed=5, interior_share=0.2, floater_share=0.1)
+    assert sp["interior"].any() and sp["floater"].any()
+    i = 0
+    cfi = sp["canonical_from_input"][i].double().numpy()
+    canon = sp["points"][i].double().numpy() @ cfi[:3, :3].T + cfi[:3, 3]
+    back = _reference_dqs(sp["weights"][i].double().numpy(), sp["pose_to_rest_dq"][i].double().numpy(), canon)
+    np.testing.assert_allclose(back, sp["rest_points"][i].double().numpy(), atol=3e-5)
+    g = mesh_to_splats(sp, i)
+    assert len(g) == 1024 and g.sh_degree == 0
+    scales = g.scales()
+    assert (scales[:, 2] < scales[:, :2].min(1)).all()  # flat along the normal
+    assert g.opacities().min() > 0.0 and g.opacities().max() < 1.0
+
+
+def test_validation_sets_are_deterministic(asset):
+    from splatrig.factory.validation import validation_set
+
+    a = validation_set("bare", 2, asset=asset, num_points=256)
+    b = validation_set("bare", 2, asset=asset, num_points=256)
+    assert (a["items"] == 0).all() and not a["stylised"].any()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

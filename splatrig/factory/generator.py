@@ -382,7 +382,8 @@ class TorchGenerator:
             *Canonical rest* (T-pose, +Y up, facing +Z, left = +X, metres, feet at y = 0,
               hips head at x = z = 0; bone rest frames axis-aligned):
               ``rest_points`` / ``rest_normals`` (B, N, 3); ``rest_heads`` / ``rest_tails``
-              (B, 52, 3); ``height`` (B,) rest height in metres.
+              (B, 52, 3); ``height`` (B,) rest height in metres; ``surface_area`` (B,)
+              rest area of the sampled surface in m².
             *Labels*:
               ``weights`` (B, N, 52) skin weights (sum 1) in ``BONE_NAMES`` order;
               ``pose_to_rest`` (B, 52, 4, 4): maps an input-frame point moved by bone b to
@@ -539,6 +540,7 @@ class TorchGenerator:
             "local_rotations": local,
             "input_scale": g_scale,
             "height": top - floor,
+            "surface_area": area.sum(1),
             "part": torch.gather(part_t, 1, face_id),
             "items": torch.stack(items, 1),
             "pose_kind": kind,
