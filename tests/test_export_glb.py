@@ -1,3 +1,4 @@
+import io
 import json
 import os
 import shutil
@@ -152,9 +153,10 @@ def test_gltf_validator_on_a_real_textured_character(tmp_path):
     src = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "characters" / "cesiumman.glb"
     if not src.exists():
         pytest.skip(f"{src} is absent")
+    from splatrig.mesh import load_mesh
     from splatrig.rigfile import Rig
 
-    mesh = next(iter(trimesh.load(src).geometry.values()))
+    mesh = load_mesh(src)
     # A nearest-joint rig on the real mesh (T-pose rest = identity pose_to_rest).
     v = np.asarray(mesh.vertices)
     nearest = np.argmin(np.linalg.norm(v[:, None] - S.TEMPLATE_HEADS[None], axis=2), axis=1)
@@ -165,15 +167,16 @@ def test_gltf_validator_on_a_real_textured_character(tmp_path):
         nearest[:, None].astype(np.int32),
         np.ones((len(v), 1), np.float32),
     )
-
-    class Mesh:
-        vertices, faces, normals, uv, source = v, mesh.faces, mesh.vertex_normals, mesh.visual.uv, mesh
-
-    write_rigged_glb(tmp_path / "cesium.glb", rig, Mesh, make_clip(frames=5))
+    write_rigged_glb(tmp_path / "cesium.glb", rig, mesh, make_clip(frames=5))
     issues = _validate(tmp_path / "cesium.glb")
     assert issues["numErrors"] == 0, [m for m in issues["messages"] if m["severity"] == 0]
-    doc, _ = read_glb(tmp_path / "cesium.glb")
-    assert doc["images"][0]["mimeType"] == "image/jpeg"
+    doc, binary = read_glb(tmp_path / "cesium.glb")
+    pbr = doc["materials"][0]["pbrMetallicRoughness"]
+    view = doc["bufferViews"][
+        doc["images"][doc["textures"][pbr["baseColorTexture"]["index"]]["source"]]["bufferView"]
+    ]
+    image = Image.open(io.BytesIO(binary[view["byteOffset"] : view["byteOffset"] + view["byteLength"]]))
+    assert image.size == mesh.source.visual.material.baseColorTexture.size
 
 
 def test_blender_imports_52_bones_with_our_weights(exported, tmp_path):
