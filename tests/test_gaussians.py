@@ -344,3 +344,46 @@ def test_unnormalised_quaternions_are_kept_raw(tmp_path: Path) -> None:
     g = load_ply(write_with_plyfile(table, tmp_path / "in.ply"))
     assert np.array_equal(g.rotations[:, 0], table["rot_0"])
     assert np.allclose(np.linalg.norm(g.unit_rotations(), axis=1), 1, atol=1e-6)
+
+
+def test_info_command_summarises_a_splat_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from splatrig.cli import main
+
+    table = splat_table(n=40, degree=2, scale_2=False, extra=(("binding", "i4"),))
+    path = write_with_plyfile(table, tmp_path / "in.ply")
+    assert main(["info", "--json", str(path)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["splats"] == 40 and info["sh_degree"] == 2 and info["flat_2d_splats"] is True
+    assert info["properties"] == list(table.dtype.names) and "binding" in info["extra_properties"]
+    assert np.allclose(info["bounds_min"], [table[c].min() for c in "xyz"])
+    assert np.isclose(info["opacity"]["max"], 1 / (1 + np.exp(-table["opacity"].astype(float).max())))
+    assert main(["info", str(path)]) == 0 and "f_rest_0..23" in capsys.readouterr().out
+    (tmp_path / "junk.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 5\n")
+    assert main(["info", str(tmp_path / "junk.ply")]) == 2
+    assert "junk.ply" in capsys.readouterr().err
+
+
+def test_info_command_summarises_a_rig(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from splatrig import Rig, save_rig
+    from splatrig.cli import main
+    from splatrig.skeleton import NUM_BONES, TEMPLATE_HEADS, TEMPLATE_TAILS
+
+    n = 5
+    rig = Rig(
+        heads=TEMPLATE_HEADS.astype(np.float32),
+        tails=TEMPLATE_TAILS.astype(np.float32),
+        pose_to_rest=np.repeat(np.eye(4, dtype=np.float32)[None], NUM_BONES, 0),
+        weight_indices=np.zeros((n, 2), np.int32),
+        weight_values=np.full((n, 2), 0.5, np.float32),
+        units="m",
+    )
+    save_rig(rig, tmp_path / "c.rig.safetensors")
+    assert main(["info", "--json", str(tmp_path / "c.rig.safetensors")]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["kind"] == "rig" and info["bones"] == 52 and info["points"] == n
+    assert info["influences_per_point"] == 2 and info["units"] == "m"
+    assert np.allclose(info["heads_bounds_max"], TEMPLATE_HEADS.max(axis=0))

@@ -113,3 +113,15 @@ def test_skinned_glb_is_placed_in_its_bind_pose() -> None:
 def _rotation_x_minus_90() -> np.ndarray:
     """Maps CesiumMan's naive (Z-up node applied twice) frame back: (x, y, z) -> (x, -z, y)."""
     return np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=np.float32)
+
+
+def test_info_command_summarises_a_mesh(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from splatrig.cli import main
+
+    trimesh.Trimesh(TETRA_V * 2, TETRA_F, process=False).export(tmp_path / "tetra.obj")
+    assert main(["info", "--json", str(tmp_path / "tetra.obj")]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["kind"] == "mesh" and info["vertices"] == 4 and info["faces"] == 4
+    assert info["extent"] == [2.0, 2.0, 2.0]
