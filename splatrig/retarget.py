@@ -334,6 +334,20 @@ def _rotation_joint(motion: Motion, src: Mapping[str, int], bone: str) -> int:
     return int(motion.parents[child]) if j == head else head
 
 
+def reference_is_a_jump(world: np.ndarray, min_degrees: float = 20.0, ratio: float = 5.0) -> bool:
+    """Whether frame 0 of (F, B, 3, 3) world rotations is a pose the motion jumps away from.
+
+    True when some bone turns by more than ``min_degrees`` from frame 0 to 1 and by more
+    than ``ratio`` times the clip's median frame-to-frame turn (F >= 3).
+    """
+    if world.shape[0] < 3:
+        return False
+    rel = np.swapaxes(world[:-1], -1, -2) @ world[1:]
+    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    turn = np.degrees(np.arccos(cos)).max(axis=1)  # (F-1,) largest bone turn per step
+    return bool(turn[0] > min_degrees and turn[0] > ratio * np.median(turn[1:]))
+
+
 def _leg_length(pos: Mapping[str, np.ndarray]) -> float:
     return 0.5 * sum(
         float(
@@ -356,6 +370,7 @@ def retarget(
     stop: int | None = None,
     stride: int = 1,
     fps: float | None = None,
+    keep_reference: bool | None = None,
 ) -> Clip:
     """Retarget ``motion`` onto a Mixamo-52 skeleton with T-pose heads ``rest_heads``.
 
@@ -373,6 +388,9 @@ def retarget(
         start, stop, stride: source frame range, applied before ``fps`` resampling;
             ``stride`` is applied after it.
         fps: resample to this rate (slerp); None keeps the source rate.
+        keep_reference: whether the output keeps reference frame 0. ``None`` (default)
+            drops it when it is a jump away from the motion, as in CMU's cgspeed clips,
+            which start with a T-pose frame before the capture (see :func:`reference_is_a_jump`).
 
     Returns:
         A :class:`Clip` in the canonical frame.
@@ -453,11 +471,16 @@ def retarget(
             glob[:, b] = glob[:, PARENTS[b]] if PARENTS[b] >= 0 else np.eye(3)
     local = glob.copy()
     local[:, 1:] = np.swapaxes(glob[:, PARENTS[1:]], -1, -2) @ glob[:, 1:]
+    first = 0
+    if reference == 0 and start in (0, -motion.num_frames) and keep_reference is not True:
+        mapped = [BONE_INDEX[b] for b in src]
+        if keep_reference is False or reference_is_a_jump(glob[:, mapped]):
+            first = 1
 
     scale = _leg_length({b: rest_heads[BONE_INDEX[b]] for b in REQUIRED}) / source_leg
     root = scale * (frames[:, src["Hips"], :3, 3] - ref_pos["Hips"]) @ axes.T
 
-    clip = Clip(quat.from_matrix(local), root, motion.fps, motion.path)
+    clip = Clip(quat.from_matrix(local[first:]), root[first:], motion.fps, motion.path)
     if fps is not None:
         clip = clip.resample(fps)
     if stride != 1:

@@ -130,13 +130,17 @@ LIMBS = [(f"{s}{a}", f"{s}{b}") for s in ("Left", "Right") for a, b in (("Arm", 
 def test_cmu_walk_first_frame_is_our_tpose_and_bones_follow():
     m = load_bvh(_need(MOTIONS / "cmu" / "02_01.bvh"))
     assert detect_name_map(m)[0] == "cmu"
-    clip = retarget(m)
+    clip = retarget(m, keep_reference=True)
     np.testing.assert_allclose(clip.local_rotations()[0], EYE, atol=1e-9)
     np.testing.assert_allclose(clip.root_translation[0], 0, atol=1e-12)
+    # By default the T-pose frame the capture jumps away from is dropped after alignment.
+    default = retarget(m)
+    assert default.num_frames == m.num_frames - 1
+    np.testing.assert_allclose(default.local_quats, clip.local_quats[1:])
     # 344 frames = 2.9 s of walking forward (+Z) at human speed, for a 1.78 m template.
     assert 2.0 < clip.root_translation[-1, 2] < 5.0 and abs(clip.root_translation[-1, 0]) < 0.5
     # With bone alignment, limb directions equal the source's (canonical axes) in every frame.
-    exact = retarget(m, align="bones").world(TEMPLATE_HEADS)
+    exact = retarget(m, align="bones", keep_reference=True).world(TEMPLATE_HEADS)
     src = m.world_positions()
     names = dict(detect_name_map(m)[1])
     up, left = np.array([0, 1.0, 0]), np.array([1.0, 0, 0])  # CMU is Y-up, faces +Z
@@ -175,3 +179,15 @@ def test_parents_consistent_with_locals():
     local = clip.local_rotations()
     np.testing.assert_allclose(world[:, 1:], world[:, PARENTS[1:]] @ local[:, 1:], atol=1e-9)
     assert isinstance(clip, Clip)
+
+
+def test_reference_frame_dropped_only_when_the_motion_jumps_away():
+    angles = np.zeros((6, 3))
+    angles[1:, 0] = 70 + np.arange(5)  # T-pose, then a pose 70° away moving 1° per frame
+    jumpy = template_motion(6, euler={"LeftArm": angles})
+    assert retarget(jumpy).num_frames == 5
+    assert retarget(jumpy, keep_reference=True).num_frames == 6
+    smooth = template_motion(6, euler={"LeftArm": np.outer(np.arange(6) * 14.0, [1, 0, 0])})
+    assert retarget(smooth).num_frames == 6
+    assert retarget(smooth, keep_reference=False).num_frames == 5
+    assert retarget(jumpy, reference="rest").num_frames == 6  # only a frame reference is dropped

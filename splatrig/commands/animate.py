@@ -46,6 +46,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--align", choices=("auto", "tpose", "bones"), default="auto", help="reference-pose alignment"
     )
     p.add_argument(
+        "--keep-reference",
+        action="store_true",
+        help="keep a reference frame 0 that the motion jumps away from (CMU's T-pose frame; dropped by default)",
+    )
+    p.add_argument(
         "--mesh-format", choices=("ply", "obj"), default="ply", help="frame file type for mesh inputs"
     )
     p.add_argument("--no-resume", action="store_true", help="rewrite frames already present")
@@ -122,7 +127,12 @@ def run(args: argparse.Namespace) -> int:
             character = load_input(inp)
             rig = find_rig(inp, character, args.rig, out_dir, single, args.device)
             clip = retarget(
-                motion, rig.rest_heads, reference=reference, align=args.align, in_place=args.in_place
+                motion,
+                rig.rest_heads,
+                reference=reference,
+                align=args.align,
+                in_place=args.in_place,
+                keep_reference=True if args.keep_reference else None,
             )
             options = dict(
                 start=args.start,
