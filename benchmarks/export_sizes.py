@@ -3,11 +3,14 @@
     python benchmarks/export_sizes.py [--input SPLATS.ply --rig RIG] [--motion CLIP.bvh]
                                       [--frames 120] [--out /tmp/export_sizes]
 
-Without ``--input`` it uses the bundled ``splatrig/data/demo_character.ply`` (and its
-``.rig.safetensors``) when present, else a synthetic ~60k-splat SH-3 tube character on
-the template skeleton (``tests/export_helpers.py``) with the same points as a mesh for
-the GLB. The clip defaults to CMU 01_01 from ``../shared/data/motions``, else a random
-one. Prints one line per format: bytes, bytes per splat and frame, seconds.
+Without ``--input`` it uses the bundled ``splatrig/data/demo_character.ply`` with its
+``.rig.safetensors`` when present, else with a stand-in rig (each splat bound to the
+nearest joint of the template skeleton scaled to the character's height: file sizes do
+not depend on the rig's quality); ``--synthetic`` (or no demo character) uses a ~60k-splat
+SH-3 tube character on the template skeleton (``tests/export_helpers.py``), with the
+same points as a mesh for the GLB. The clip defaults to CMU 01_01 from
+``../shared/data/motions``, else a random one. Prints one line per format: bytes, bytes
+per splat (and frame), seconds.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from splatrig import skeleton as S  # noqa: E402
 from splatrig.animate import frame_transforms, select_frames  # noqa: E402
 from splatrig.bvh import load_bvh  # noqa: E402
 from splatrig.export.compressed_ply import morton_order, write_compressed_ply  # noqa: E402
@@ -30,18 +34,33 @@ from splatrig.export.rigged_splats import write_rigged_splats  # noqa: E402
 from splatrig.export.splat_format import write_splat  # noqa: E402
 from splatrig.gaussians import load_ply, save_ply  # noqa: E402
 from splatrig.retarget import retarget  # noqa: E402
-from splatrig.rigfile import load_rig  # noqa: E402
+from splatrig.rigfile import Rig, load_rig  # noqa: E402
 from splatrig.skinning import as_weights, skin  # noqa: E402
 
 CMU = ROOT.parent / "shared" / "data" / "motions" / "cmu" / "01_01.bvh"
+
+
+def _stand_in_rig(path: Path) -> Rig:
+    """One-hot nearest-joint weights on the template skeleton scaled to the splats' height."""
+    means = load_ply(path).means.astype(np.float64)
+    lo, hi = means.min(0), means.max(0)
+    scale = (hi[1] - lo[1]) / 1.78
+    heads = S.TEMPLATE_HEADS * scale + [0.5 * (lo[0] + hi[0]), lo[1], 0.5 * (lo[2] + hi[2])]
+    tails = S.TEMPLATE_TAILS * scale + (heads[0] - S.TEMPLATE_HEADS[0] * scale)
+    nearest = np.argmin(((means[:, None] - heads[None]) ** 2).sum(-1), axis=1)
+    eye = np.repeat(np.eye(4, dtype=np.float32)[None], S.NUM_BONES, 0)
+    return Rig(heads, tails, eye, nearest[:, None].astype(np.int32), np.ones((len(means), 1), np.float32))
 
 
 def _character(args, out: Path):
     demo = ROOT / "splatrig" / "data" / "demo_character.ply"
     if args.input:
         return Path(args.input), load_rig(args.rig), None, "given"
-    if demo.exists() and demo.with_suffix(".rig.safetensors").exists():
-        return demo, load_rig(demo.with_suffix(".rig.safetensors")), None, "bundled demo character"
+    if demo.exists() and not args.synthetic:
+        rig_file = demo.with_name("demo_character.rig.safetensors")
+        if rig_file.exists():
+            return demo, load_rig(rig_file), None, "bundled demo character"
+        return demo, _stand_in_rig(demo), None, "bundled demo character (stand-in rig)"
     from tests.export_helpers import make_character, make_gaussians
 
     c = make_character(seed=0, rings=34, sides=34)
@@ -66,6 +85,7 @@ def main() -> None:
     p.add_argument("--rig")
     p.add_argument("--motion")
     p.add_argument("--frames", type=int, default=120)
+    p.add_argument("--synthetic", action="store_true", help="use the synthetic tube character")
     p.add_argument("--out", default="/tmp/export_sizes")
     args = p.parse_args()
     out = Path(args.out)
