@@ -228,3 +228,61 @@ def test_real_character_ground_truth_round_trips() -> None:
         assert abs(hand[1] - arm[1]) < 1e-9 and sign * (hand[0] - arm[0]) > 0
     s = score(posed, Prediction.with_true_skeleton(posed, posed.weights, skeleton_given=False))
     assert s["weight_error"] == 0.0 and s["deform_mean"] == pytest.approx(0.0, abs=1e-5)
+
+
+def _two_bone_cylinder():
+    """A capsule-like cylinder along +Y (0..2) with bones Hips 0..1 and Spine 1..2."""
+    import trimesh
+
+    cyl = trimesh.creation.cylinder(radius=0.25, height=2.0, sections=24)
+    cyl = cyl.subdivide().subdivide()
+    v = np.asarray(cyl.vertices)[:, [0, 2, 1]] + [0, 1, 0]  # z-axis cylinder -> along +Y
+    f = np.asarray(cyl.faces)[:, [0, 2, 1]]
+    heads, tails = np.zeros((NUM_BONES, 3)), np.zeros((NUM_BONES, 3))
+    present = np.zeros(NUM_BONES, dtype=bool)
+    for name, a, b in (("Hips", 0.05, 1.0), ("Spine", 1.0, 1.95)):
+        i = BONE_INDEX[name]
+        heads[i], tails[i], present[i] = (0, a, 0), (0, b, 0), True
+    return v, f, heads, tails, present
+
+
+def _check_two_bone_weights(w: np.ndarray, v: np.ndarray) -> None:
+    hips, spine = BONE_INDEX["Hips"], BONE_INDEX["Spine"]
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-6)
+    assert w[:, [hips, spine]].sum(1).min() > 1 - 1e-6
+    low, high = v[:, 1] < 0.6, v[:, 1] > 1.4
+    assert (w[low, hips] > 0.5).mean() > 0.95
+    assert (w[high, spine] > 0.5).mean() > 0.95
+
+
+def test_nearest_bone_weights_are_one_hot_on_the_nearest_segment() -> None:
+    from splatrig.evaluation.baselines import nearest_bone_weights
+
+    v, _, heads, tails, present = _two_bone_cylinder()
+    w = nearest_bone_weights(v, heads, tails, present)
+    assert set(np.unique(w)) <= {0.0, 1.0}
+    _check_two_bone_weights(w, v)
+    assert (w[v[:, 1] < 0.99, BONE_INDEX["Hips"]] == 1).all()
+
+
+def test_harmonic_weights_on_a_cylinder() -> None:
+    pytest.importorskip("igl")
+    from splatrig.evaluation.baselines import harmonic_weights
+
+    v, f, heads, tails, present = _two_bone_cylinder()
+    w = harmonic_weights(v, f, heads, tails, present, height=2.0)
+    _check_two_bone_weights(w, v)
+    middle = np.abs(v[:, 1] - 1.0) < 0.05
+    assert 0.2 < w[middle, BONE_INDEX["Hips"]].mean() < 0.8  # a smooth blend at the joint
+
+
+def test_blender_weights_on_a_cylinder() -> None:
+    import shutil
+
+    if shutil.which("blender") is None:
+        pytest.skip("blender is not installed (Debian package 'blender')")
+    from splatrig.evaluation.baselines import blender_weights
+
+    v, f, heads, tails, present = _two_bone_cylinder()
+    w = blender_weights(v, f, heads, tails, present, height=2.0)
+    _check_two_bone_weights(w, v)
