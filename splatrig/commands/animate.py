@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--keep-reference",
         action="store_true",
-        help="keep a reference frame 0 that the motion jumps away from (CMU's T-pose frame; dropped by default)",
+        help="keep a reference frame 0 the motion jumps away from (CMU's T-pose frame; dropped by default)",
     )
     p.add_argument(
         "--mesh-format", choices=("ply", "obj"), default="ply", help="frame file type for mesh inputs"
