@@ -20,7 +20,7 @@ Quaternion order: the bone tables are converted to Warp's x,y,z,w once on the ho
 and are reordered in registers by :func:`load_wxyz` / :func:`store_wxyz` (a host-side
 conversion would copy N×4 floats per call).
 
-Launch layout: a 2-D launch ``(ceil(F / frames_per_thread), N)``; each thread reads its
+Launch layout: ``ceil(F / frames_per_thread) * N`` threads (frame chunk, splat); each reads its
 splat once and writes ``frames_per_thread`` consecutive frames, so batching frames
 re-reads nothing per frame but the (cached) weights. On the CPU, where a Warp launch
 runs on one thread, the splat range is cut into one slice per core and the slices are
@@ -370,15 +370,27 @@ def sh_rotate(
             out[f, i, 8 + j] = b3[j]
 
 
+@wp.func
+def chunk_and_point(tid: int, offset: int, count: int):
+    """(frame chunk, splat index) of a thread; no integer division for chunk 0, the only
+    chunk of a one-frame launch (a 2-D ``wp.tid()`` divides in 64 bits)."""
+    if tid < count:
+        return 0, offset + tid
+    c = tid / count
+    return c, offset + tid - c * count
+
+
 # ---------------------------------------------------------------------------------------
-# Kernels. Every kernel starts with (offset, frames_per_thread): splat i = offset + tid,
-# frames [c * frames_per_thread, (c + 1) * frames_per_thread) for launch row c.
+# Kernels. Every kernel starts with (offset, count, frames_per_thread) and is launched over
+# chunks * count threads: thread (c, t) handles splat offset + t and the frames
+# [c * frames_per_thread, (c + 1) * frames_per_thread).
 # ---------------------------------------------------------------------------------------
 
 
 @wp.kernel
 def dqs_splats(
     offset: int,
+    count: int,
     frames_per_thread: int,
     indices: wp.array2d(dtype=wp.int32),
     values: wp.array2d(dtype=wp.float32),
@@ -396,8 +408,7 @@ def dqs_splats(
 ):
     """DQS of means and rotations; log-scales only when the bones scale (``has_scale``),
     as a rigid motion leaves them unchanged."""
-    c, t = wp.tid()
-    i = offset + t
+    c, i = chunk_and_point(wp.tid(), offset, count)
     mu = means[i]
     q = load_wxyz(rotations[i])
     f0 = c * frames_per_thread
@@ -415,6 +426,7 @@ def dqs_splats(
 @wp.kernel
 def dqs_splats_sh(
     offset: int,
+    count: int,
     frames_per_thread: int,
     indices: wp.array2d(dtype=wp.int32),
     values: wp.array2d(dtype=wp.float32),
@@ -438,8 +450,7 @@ def dqs_splats_sh(
     out_sh: wp.array3d(dtype=wp.vec3),
 ):
     """:func:`dqs_splats` plus SH bands 1..degree (degree 1..3) turned with the splat."""
-    c, t = wp.tid()
-    i = offset + t
+    c, i = chunk_and_point(wp.tid(), offset, count)
     mu = means[i]
     q = load_wxyz(rotations[i])
     u2 = mat53()
@@ -465,6 +476,7 @@ def dqs_splats_sh(
 @wp.kernel
 def lbs_splats(
     offset: int,
+    count: int,
     frames_per_thread: int,
     indices: wp.array2d(dtype=wp.int32),
     values: wp.array2d(dtype=wp.float32),
@@ -486,8 +498,7 @@ def lbs_splats(
 ):
     """LBS: ``μ' = Aμ + t``, ``Σ' = A Σ Aᵀ`` re-decomposed (eig3) into a unit rotation and
     log-scales, SH bands 1..degree (0..3) rotated by the polar rotation of A."""
-    c, t = wp.tid()
-    i = offset + t
+    c, i = chunk_and_point(wp.tid(), offset, count)
     mu = means[i]
     r0 = wp.quat_to_matrix(wp.normalize(load_wxyz(rotations[i])))
     s = log_scales[i]
@@ -524,6 +535,7 @@ def lbs_splats(
 @wp.kernel
 def dqs_points(
     offset: int,
+    count: int,
     frames_per_thread: int,
     indices: wp.array2d(dtype=wp.int32),
     values: wp.array2d(dtype=wp.float32),
@@ -539,8 +551,7 @@ def dqs_points(
     out_normals: wp.array2d(dtype=wp.vec3),
 ):
     """DQS of mesh vertices (scaled first when the bones scale) and optionally normals."""
-    c, t = wp.tid()
-    i = offset + t
+    c, i = chunk_and_point(wp.tid(), offset, count)
     p = points[i]
     f0 = c * frames_per_thread
     for f in range(f0, wp.min(f0 + frames_per_thread, real.shape[0])):
@@ -556,6 +567,7 @@ def dqs_points(
 @wp.kernel
 def lbs_points(
     offset: int,
+    count: int,
     frames_per_thread: int,
     indices: wp.array2d(dtype=wp.int32),
     values: wp.array2d(dtype=wp.float32),
@@ -568,8 +580,7 @@ def lbs_points(
     out_normals: wp.array2d(dtype=wp.vec3),
 ):
     """LBS of mesh vertices and normals (normals by the inverse transpose, renormalised)."""
-    c, t = wp.tid()
-    i = offset + t
+    c, i = chunk_and_point(wp.tid(), offset, count)
     p = points[i]
     f0 = c * frames_per_thread
     for f in range(f0, wp.min(f0 + frames_per_thread, bones.shape[0])):
@@ -668,9 +679,9 @@ def launch(
     stream: wp.Stream | None = None,
 ) -> None:
     """Launch one of this module's kernels over ``num_points`` points and ``num_frames``
-    frames. ``inputs`` are the kernel arguments after ``(offset, frames_per_thread)``.
+    frames. ``inputs`` are the kernel arguments after ``(offset, count, frames_per_thread)``.
 
-    On CUDA: one launch of ``(ceil(F / frames_per_thread), N)`` threads
+    On CUDA: one launch of ``ceil(F / frames_per_thread) * N`` threads
     (``frames_per_thread`` defaults to 4). On the CPU: each thread covers all frames and
     the point range is split over :func:`cpu_threads` concurrent launches.
     """
@@ -680,13 +691,15 @@ def launch(
     if dev.is_cuda:
         fpt = max(1, min(frames_per_thread or 4, num_frames))
         chunks = -(-num_frames // fpt)
-        wp.launch(kernel, dim=(chunks, num_points), inputs=[0, fpt, *inputs], device=dev, stream=stream)
+        wp.launch(
+            kernel, dim=chunks * num_points, inputs=[0, num_points, fpt, *inputs], device=dev, stream=stream
+        )
         return
     fpt = num_frames if frames_per_thread is None else max(1, min(frames_per_thread, num_frames))
     chunks = -(-num_frames // fpt)
     parts = min(cpu_threads(), max(1, num_points // 16384))
     if parts == 1:
-        wp.launch(kernel, dim=(chunks, num_points), inputs=[0, fpt, *inputs], device=dev)
+        wp.launch(kernel, dim=chunks * num_points, inputs=[0, num_points, fpt, *inputs], device=dev)
         return
     wp.load_module(kernel.module, device=dev)  # compile once, before the threads race to it
     bounds = np.linspace(0, num_points, parts + 1).astype(int)
@@ -696,7 +709,7 @@ def launch(
 
     def run(p: int) -> None:
         lo, hi = int(bounds[p]), int(bounds[p + 1])
-        wp.launch(kernel, dim=(chunks, hi - lo), inputs=[lo, fpt, *inputs], device=dev)
+        wp.launch(kernel, dim=chunks * (hi - lo), inputs=[lo, hi - lo, fpt, *inputs], device=dev)
 
     for fut in [pool.submit(run, p) for p in range(parts)]:
         fut.result()

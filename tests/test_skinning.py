@@ -255,6 +255,36 @@ def test_torch_inputs_and_preallocated_outputs():
     np.testing.assert_array_equal(out.sh_rest.numpy(), want.sh_rest)
 
 
+@pytest.mark.skipif(not _has_cuda(), reason="no CUDA device")
+@pytest.mark.parametrize("method", ["dqs", "lbs"])
+def test_torch_cuda_tensors_match_cpu(method):
+    torch = pytest.importorskip("torch")
+    if not torch.cuda.is_available():
+        pytest.skip("torch has no CUDA")
+    rng = np.random.default_rng(72)
+    g = _splats(rng, 2000, degree=3)
+    w = _weights(rng, 2000, 4)
+    t = _transforms(rng, 3, spread=0.3)
+    fn = ref.dqs_splats if method == "dqs" else ref.lbs_splats
+    want = fn(g.means, g.rotations, g.log_scales, g.sh_rest, *w, t)
+    cuda = [torch.from_numpy(a).cuda() for a in (g.means, g.rotations, *w, t, g.log_scales, g.sh_rest)]
+    got = skin_frames(
+        cuda[0],
+        cuda[1],
+        (cuda[2], cuda[3]),
+        cuda[4],
+        log_scales=cuda[5],
+        sh_rest=cuda[6],
+        method=method,
+        device="cuda",
+    )
+    assert got.means.is_cuda and got.sh_rest.is_cuda
+    np.testing.assert_allclose(got.means.cpu().numpy(), want["means"], atol=2e-5)
+    np.testing.assert_allclose(got.sh_rest.cpu().numpy(), want["sh_rest"], atol=5e-4)
+    if method == "dqs":
+        np.testing.assert_allclose(got.rotations.cpu().numpy(), want["rotations"], atol=2e-5)
+
+
 def test_numpy_inputs_are_shared_not_copied():
     import warp as wp
     from splatrig.kernels.skinning import as_warp
