@@ -227,3 +227,24 @@ def test_validation_sets_are_deterministic(asset):
     assert (a["items"] == 0).all() and not a["stylised"].any()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+
+
+def _outward_share(s: dict, mask: torch.Tensor) -> float:
+    """Share of rest normals pointing away from their dominant bone's head-tail segment."""
+    p, n = s["rest_points"], s["rest_normals"]
+    bone = s["weights"].argmax(-1)[..., None].expand(-1, -1, 3)
+    h, t = torch.gather(s["rest_heads"], 1, bone), torch.gather(s["rest_tails"], 1, bone)
+    d = t - h
+    u = (((p - h) * d).sum(-1, keepdim=True) / (d * d).sum(-1, keepdim=True)).clamp(0, 1)
+    return float((((p - h - u * d) * n).sum(-1) > 0)[mask].float().mean())
+
+
+def test_normals_point_outwards_and_hand_share_is_honoured(gen):
+    from splatrig.factory.generator import PART_INDEX
+
+    s = gen.sample(3, 4096, seed=8, slot_share={"clothes": 1.0}, hand_share=0.4)
+    for part in ("skin", "clothes"):
+        assert _outward_share(s, s["part"] == PART_INDEX[part]) > 0.9
+    on_hand = s["weights"][..., [i for i, n in enumerate(BONE_INDEX) if "Hand" in n]].sum(-1) > 0.5
+    assert on_hand[:, -int(0.4 * 4096) :].float().mean() > 0.95
+    assert on_hand[:, : 4096 - int(0.4 * 4096)].float().mean() < 0.2

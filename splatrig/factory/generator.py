@@ -612,9 +612,10 @@ class TorchGenerator:
         s = local[..., 2]
         radius = r0[:, None] * (1 - 0.85 * s)
         along = length[:, None] * s
+        # x is mirrored together with z so that the faces keep winding outwards.
         pts = (
             torch.stack(
-                [radius * local[..., 0], radius * local[..., 1] - droop[:, None] * along * s, -along], -1
+                [-radius * local[..., 0], radius * local[..., 1] - droop[:, None] * along * s, -along], -1
             )
             + start[:, None]
         )
