@@ -21,7 +21,7 @@ from splatrig.atomic import atomic_path
 from splatrig.factory.export import DEFAULT_ASSET
 from splatrig.factory.generator import TorchGenerator
 
-CELL = 150  # pixels per view (square)
+CELL = 200  # pixels per view (square)
 BACKGROUND = (250, 250, 250)
 
 
