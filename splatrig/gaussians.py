@@ -395,9 +395,9 @@ def save_ply(g: Gaussians, path: str | os.PathLike, *, compact: bool = False) ->
 
 
 def _rows(element: PlyElement, runs: list[_Run]) -> Iterator[np.ndarray]:
-    """Fill PLY row chunks from the arrays, alternating two buffers (see ``write_ply``)."""
-    buffers = [np.empty(min(CHUNK_ROWS, element.count), dtype=element.dtype("<")) for _ in range(2)]
-    for i, first in enumerate(range(0, element.count, CHUNK_ROWS)):
-        part = buffers[i % 2][: min(CHUNK_ROWS, element.count - first)]
+    """Fill PLY row chunks from the arrays, one reused buffer (see ``write_ply``)."""
+    buf = np.empty(min(CHUNK_ROWS, element.count), dtype=element.dtype("<"))
+    for first in range(0, element.count, CHUNK_ROWS):
+        part = buf[: min(CHUNK_ROWS, element.count - first)]
         _copy(runs, part, first, to_chunk=True)
         yield part

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -221,28 +220,19 @@ def _element_start(header: PlyHeader, name: str, path: Path) -> tuple[PlyElement
 def read_element(path: str | os.PathLike, header: PlyHeader, name: str) -> Iterator[np.ndarray]:
     """Yield the rows of element ``name`` as packed structured arrays in the file's byte
     order, in chunks of at most :data:`CHUNK_ROWS` rows (an ascii body comes as one
-    native-order chunk). The next chunk is read in the background meanwhile."""
+    native-order chunk)."""
     path = Path(path)
     element, start = _element_start(header, name, path)
     if header.format == "ascii":
         yield _read_ascii(path, header, element, start)
         return
     disk = element.dtype(BYTE_ORDER[header.format])
-    starts = range(0, element.count, CHUNK_ROWS)
-    with open(path, "rb") as f, ThreadPoolExecutor(1) as io:
+    with open(path, "rb") as f:
         f.seek(start)
-
-        def read(first: int) -> np.ndarray:
+        for first in range(0, element.count, CHUNK_ROWS):
             chunk = np.empty(min(CHUNK_ROWS, element.count - first), dtype=disk)
             if f.readinto(chunk.view(np.uint8)) != chunk.nbytes:
                 raise SplatrigError(f"truncated inside {name!r} row {first}", path)
-            return chunk
-
-        pending = [io.submit(read, starts[0])] if starts else []
-        for i in range(len(starts)):
-            chunk = pending.pop().result()
-            if i + 1 < len(starts):  # read ahead while the caller converts this chunk
-                pending.append(io.submit(read, starts[i + 1]))
             yield chunk
 
 
@@ -275,18 +265,13 @@ def write_ply(
     temporary path: callers wrap this in :func:`splatrig.atomic.atomic_path`).
 
     ``rows`` yields structured arrays of ``element.dtype("<")`` whose lengths add up to
-    ``element.count``. A chunk is written while the next one is produced, so it must stay
-    unchanged until the one after that is requested (alternate two buffers).
+    ``element.count``; each is written before the next is requested, so one buffer
+    may be refilled for every chunk.
     """
     lines = ["ply", "format binary_little_endian 1.0", *meta_lines, f"element {element.name} {element.count}"]
     lines += [f"property {p.type_name} {p.name}" for p in element.properties]
     lines.append("end_header\n")
-    with open(path, "wb") as f, ThreadPoolExecutor(1) as io:
+    with open(path, "wb") as f:
         f.write("\n".join(lines).encode("ascii"))
-        pending = None
         for chunk in rows:
-            if pending is not None:
-                pending.result()
-            pending = io.submit(f.write, chunk.view(np.uint8).data)
-        if pending is not None:
-            pending.result()
+            f.write(chunk.view(np.uint8).data)
