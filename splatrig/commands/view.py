@@ -106,8 +106,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _screenshot(viewer, args: argparse.Namespace) -> int:
+    """Open the viewer in headless Chromium, wait until the character is drawn, save a PNG."""
     from splatrig.errors import SplatrigError
-    from splatrig.viewer.browser import screenshot
+    from splatrig.viewer.browser import Browser, canvas_pixels, dismiss_notifications, drawn, save_png
 
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))
@@ -115,8 +116,14 @@ def _screenshot(viewer, args: argparse.Namespace) -> int:
         raise SplatrigError(f"--size must look like 1280x720, got {args.size!r}") from None
     try:
         viewer.wait_drawn(60)
-        path = screenshot(viewer.url, args.screenshot, size=(w, h))
+        with Browser((w, h)) as browser:
+            browser.open(viewer.url)
+            png = browser.capture_when(lambda p: drawn(canvas_pixels(p)).mean() > 0.002, timeout_s=90)
+            if drawn(canvas_pixels(png)).mean() <= 0.002:
+                raise SplatrigError("the page did not draw the character within 90 s", args.screenshot)
+            dismiss_notifications(browser)
+            png = browser.capture_settled(settle_s=1.5)
     finally:
         viewer.close()
-    print(f"splatrig view: wrote {path}")
+    print(f"splatrig view: wrote {save_png(png, args.screenshot)}")
     return 0
