@@ -137,6 +137,13 @@ class Motion:
             j: world[:, j, :3, 3] + world[:, j, :3, :3] @ off for j, off in sorted(self.end_sites.items())
         }
 
+    def rest_transforms(self) -> np.ndarray:
+        """(J, 4, 4) world joint frames with every rotation zero: identity rotations at
+        :meth:`rest_positions`."""
+        out = np.broadcast_to(np.eye(4), (self.num_joints, 4, 4)).copy()
+        out[:, :3, 3] = self.rest_positions()
+        return out
+
     def rest_positions(self) -> np.ndarray:
         """(J, 3) world joint positions with every rotation zero (offsets only)."""
         out = np.zeros((self.num_joints, 3))

@@ -39,6 +39,7 @@ import numpy as np
 from . import quaternion as quat
 from .bvh import Motion
 from .errors import SplatrigError
+from .gltf_motion import NodeMotion
 from .skeleton import BONE_INDEX, BONE_NAMES, NUM_BONES, PARENTS, TEMPLATE_HEADS, forward_kinematics
 
 _LIMB = ("Shoulder", "Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot", "ToeBase")
@@ -122,7 +123,11 @@ SIGNATURES: dict[str, tuple[str, ...]] = {
 }
 
 #: Bones a usable map must cover (the limbs' main chains and the torso ends).
-REQUIRED = ("Hips", "Head", *[f"{s}{b}" for s in ("Left", "Right") for b in _LIMB if b != "ToeBase"])
+REQUIRED = (
+    "Hips",
+    "Head",
+    *[f"{s}{b}" for s in ("Left", "Right") for b in _LIMB if b not in ("Shoulder", "ToeBase")],
+)
 
 _MIXAMO_NAME = re.compile(r"^(?:.*[:|])?(?:mixamorig\d*_?)?(?P<bone>[A-Za-z0-9]+)$")
 
@@ -318,7 +323,7 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return quat.to_matrix(quat.normalize(q))
 
 
-def _rotation_joint(motion: Motion, src: Mapping[str, int], bone: str) -> int:
+def _rotation_joint(motion: Motion | NodeMotion, src: Mapping[str, int], bone: str) -> int:
     """The source joint whose world rotation drives Mixamo ``bone``'s segment.
 
     That is the parent of the joint mapped to the bone's direction child (e.g. MakeHuman's
@@ -359,7 +364,7 @@ def _leg_length(pos: Mapping[str, np.ndarray]) -> float:
 
 
 def retarget(
-    motion: Motion,
+    motion: Motion | NodeMotion,
     rest_heads: np.ndarray = TEMPLATE_HEADS,
     *,
     name_map: Mapping[str, str] | None = None,
@@ -375,12 +380,14 @@ def retarget(
     """Retarget ``motion`` onto a Mixamo-52 skeleton with T-pose heads ``rest_heads``.
 
     Args:
-        motion: a parsed BVH clip (any axes and units).
+        motion: a parsed BVH clip or a sampled glTF animation (any axes and units).
         rest_heads: (52, 3) target T-pose heads, canonical frame (e.g. ``rig.rest_heads``);
             they set the scale of the root translation.
-        name_map: Mixamo bone name (no prefix) -> source joint name; detected if None.
-        reference: frame index, ``"rest"`` (zero rotations) or ``"auto"`` (frame 0 or
-            rest, whichever is closer to a T-pose).
+        name_map: Mixamo bone name (no prefix) -> source joint name; if None, a glTF
+            motion's own map or the one :func:`detect_name_map` finds.
+        reference: frame index, ``"rest"`` (BVH: zero rotations, the root at its OFFSET;
+            glTF: the bind pose) or ``"auto"`` (frame 0 or rest, whichever is closer to a
+            T-pose).
         align: ``"tpose"`` (the reference pose maps to our T-pose), ``"bones"`` (the
             reference pose's bone directions are reproduced) or ``"auto"`` (``"tpose"`` if
             the reference is within 20° of a T-pose, else ``"bones"``).
@@ -396,6 +403,8 @@ def retarget(
         A :class:`Clip` in the canonical frame.
     """
     path = motion.path or None
+    if name_map is None and isinstance(motion, NodeMotion):
+        name_map = motion.mixamo_map
     if name_map is None:
         _, name_map = detect_name_map(motion)
     else:
@@ -412,15 +421,15 @@ def retarget(
     rot_src = {b: _rotation_joint(motion, src, b) for b in src}
 
     world = motion.world_transforms()  # (F, J, 4, 4), file axes
-    rest_pos = motion.rest_positions()
+    rest_world = motion.rest_transforms()
     frame0 = {b: world[0, j, :3, 3] for b, j in src.items()}
-    rest = {b: rest_pos[j] for b, j in src.items()}
+    rest = {b: rest_world[j, :3, 3] for b, j in src.items()}
     if reference == "auto":
         dev0 = tpose_deviation(frame0, source_axes(frame0, path))
         dev_rest = tpose_deviation(rest, source_axes(rest, path))
         reference = 0 if dev0 <= dev_rest else "rest"
     if reference == "rest":
-        ref_pos, ref_rot = rest, np.broadcast_to(np.eye(3), (motion.num_joints, 3, 3))
+        ref_pos, ref_rot = rest, rest_world[:, :3, :3]
     elif isinstance(reference, (int, np.integer)) and -motion.num_frames <= reference < motion.num_frames:
         ref_pos = {b: world[reference, j, :3, 3] for b, j in src.items()}
         ref_rot = world[reference, :, :3, :3]

@@ -16,7 +16,10 @@ INPUT_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".vrm")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="INPUT", help="3DGS PLY or mesh, a folder of them, or a quoted glob")
-    p.add_argument("--motion", required=True, metavar="CLIP.bvh", help="BVH motion clip")
+    p.add_argument(
+        "--motion", required=True, metavar="CLIP", help="BVH clip, or a skinned glTF/GLB/VRM with animations"
+    )
+    p.add_argument("--animation", default="0", help="glTF animation name or index (default 0)")
     p.add_argument(
         "--out", required=True, metavar="DIR", help="output folder (one sub-folder per input in batch use)"
     )
@@ -111,11 +114,15 @@ def run(args: argparse.Namespace) -> int:
     from ..animate import animate, animate_mesh
     from ..bvh import load_bvh
     from ..errors import SplatrigError
+    from ..gltf_motion import GLTF_SUFFIXES, load_gltf_motion
     from ..mesh import Mesh, load_input
     from ..retarget import retarget
 
     inputs = expand_inputs(args.input)
-    motion = load_bvh(args.motion)
+    if Path(args.motion).suffix.lower() in GLTF_SUFFIXES:
+        motion = load_gltf_motion(args.motion, args.animation, fps=args.fps or 30.0)
+    else:
+        motion = load_bvh(args.motion)
     reference = int(args.reference) if args.reference.lstrip("-").isdigit() else args.reference
     single = len(inputs) == 1
     out_root = Path(args.out)
