@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 import trimesh
+from export_helpers import make_character, make_gaussians
+from motion_helpers import template_motion
 
 from splatrig.bvh import format_bvh
 from splatrig.cli import main
@@ -10,8 +12,6 @@ from splatrig.export.rigged_splats import load_rigged_splats
 from splatrig.export.splat_format import read_splat
 from splatrig.gaussians import save_ply
 from splatrig.rigfile import save_rig
-from tests.export_helpers import make_character, make_gaussians
-from tests.motion_helpers import template_motion
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from export_helpers import make_gaussians
 
 from splatrig import SplatrigError
 from splatrig import quaternion as Q
@@ -11,7 +12,6 @@ from splatrig.export.compressed_ply import (
     write_compressed_ply,
 )
 from splatrig.gaussians import SH_C0
-from tests.export_helpers import make_gaussians
 
 
 def _chunk_bounds(values, n_bits):

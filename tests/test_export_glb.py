@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from export_helpers import make_character, make_clip
 from PIL import Image
 
 from splatrig import SplatrigError
@@ -15,7 +16,6 @@ from splatrig import quaternion as Q
 from splatrig import skeleton as S
 from splatrig.export.glb import write_rigged_glb
 from splatrig.export.gltf_binary import accessor_array, read_glb
-from tests.export_helpers import make_character, make_clip
 
 TOOLS = Path(__file__).resolve().parent / "tools"
 

@@ -2,13 +2,13 @@ import json
 
 import numpy as np
 import pytest
+from export_helpers import make_character, make_clip, make_gaussians
 
 from splatrig import SplatrigError
 from splatrig import quaternion as Q
 from splatrig import skeleton as S
 from splatrig.export.rigged_splats import load_rigged_splats, write_rigged_splats
 from splatrig.gaussians import save_ply
-from tests.export_helpers import make_character, make_clip, make_gaussians
 
 
 @pytest.fixture(scope="module")

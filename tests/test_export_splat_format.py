@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
+from export_helpers import make_gaussians
 
 from splatrig import SplatrigError
 from splatrig import quaternion as Q
 from splatrig.export.splat_format import decode, read_splat, write_splat
 from splatrig.gaussians import SH_C0
-from tests.export_helpers import make_gaussians
 
 
 def test_splat_records_round_trip(tmp_path):

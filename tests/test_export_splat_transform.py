@@ -7,13 +7,13 @@ import subprocess
 
 import numpy as np
 import pytest
+from export_helpers import make_gaussians
 
 from splatrig import quaternion as Q
 from splatrig.export.compressed_ply import decode, read_compressed_ply, write_compressed_ply
 from splatrig.export.splat_format import decode as decode_splat
 from splatrig.export.splat_format import read_splat, write_splat
 from splatrig.gaussians import load_ply, save_ply
-from tests.export_helpers import make_gaussians
 
 TOOL = shutil.which("splat-transform")
 pytestmark = pytest.mark.skipif(
