@@ -148,7 +148,19 @@ def blend_dual_sparse(index: torch.Tensor, weights: torch.Tensor, dq: torch.Tens
     return blended / blended[..., :4].norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
 
+def rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate (..., 3) vectors by (..., 4) unit quaternions (``v + 2w(u×v) + 2u×(u×v)``)."""
+    u = q[..., 1:]
+    t = 2 * torch.linalg.cross(u, v, dim=-1)
+    return v + q[..., :1] * t + torch.linalg.cross(u, t, dim=-1)
+
+
 def apply_dual(dq: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Transform (..., 3) points by (..., 8) unit dual quaternions."""
-    rotation, translation = dual_to_rigid(dq)
-    return (rotation @ points[..., None])[..., 0] + translation
+    """Transform (..., 3) points by (..., 8) unit dual quaternions.
+
+    The translation is the vector part of ``2 q_d ⊗ q_r*``:
+    ``2 (w_r d - w_d r + r × d)`` with ``r``, ``d`` the vector parts.
+    """
+    r, d = dq[..., 1:4], dq[..., 5:8]
+    t = 2 * (dq[..., :1] * d - dq[..., 4:5] * r + torch.linalg.cross(r, d, dim=-1))
+    return rotate(dq[..., :4], points) + t

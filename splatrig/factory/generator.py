@@ -29,9 +29,9 @@ from .dualquat import (
     apply_dual,
     blend_dual,
     blend_dual_sparse,
-    dual_to_rigid,
     quaternion_to_matrix,
     rigid_to_dual,
+    rotate,
 )
 from .export import DEFAULT_ASSET, PHENOTYPE_RANGE
 from .poses import sample_poses
@@ -505,8 +505,7 @@ class TorchGenerator:
         dq = rigid_to_dual(world_rot, skin_t)
         point_dq = blend_dual(weights, dq, weights.argmax(-1))
         posed = apply_dual(point_dq, rest_points)
-        point_rot, _ = dual_to_rigid(point_dq)
-        posed_normals = (point_rot @ rest_normals[..., None])[..., 0]
+        posed_normals = rotate(point_dq[..., :4], rest_normals)
         posed_tails = (world_rot @ (tails - heads)[..., None])[..., 0] + world_pos
 
         g_rot, g_scale, g_off = self._global(b, g, v)
