@@ -42,15 +42,17 @@ def _sync(path: Path) -> None:
         os.close(fd)
 
 
-def _best(fn, repeats: int, before=None) -> float:
-    times = []
+def _best(fn, repeats: int, before=None) -> tuple[float, float]:
+    """Best wall-clock and best CPU (user + system, this process) seconds of ``fn``."""
+    wall, cpu = [], []
     for _ in range(repeats):
         if before is not None:
             before()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return min(wall), min(cpu)
 
 
 def main() -> None:
@@ -90,14 +92,14 @@ def main() -> None:
         t_fromfile = _best(lambda: np.fromfile(raw, dtype=np.float32), args.repeats)
 
     print(f"{args.splats} splats, SH degree 3, {megabytes:.1f} MB per frame, fsync={args.fsync}")
-    print(f"write: save_ply {t_save * 1e3:7.1f} ms ({megabytes / t_save:6.0f} MB/s)", end="  ")
-    print(
-        f"tofile {t_tofile * 1e3:7.1f} ms ({megabytes / t_tofile:6.0f} MB/s)  ratio {t_save / t_tofile:.2f}"
-    )
-    print(f"read:  load_ply {t_load * 1e3:7.1f} ms ({megabytes / t_load:6.0f} MB/s)", end="  ")
-    print(
-        f"fromfile {t_fromfile * 1e3:5.1f} ms ({megabytes / t_fromfile:6.0f} MB/s)  ratio {t_load / t_fromfile:.2f}"
-    )
+    print("best of", args.repeats, "runs; wall-clock (CPU time of this process)")
+    for label, ours, ref in (("write", t_save, t_tofile), ("read", t_load, t_fromfile)):
+        mine, theirs = ("save_ply", "tofile") if label == "write" else ("load_ply", "fromfile")
+        print(
+            f"{label} {mine} {ours[0] * 1e3:6.1f} ms ({ours[1] * 1e3:6.1f}) {megabytes / ours[0]:5.0f} MB/s"
+            f" | {theirs} {ref[0] * 1e3:6.1f} ms ({ref[1] * 1e3:6.1f}) {megabytes / ref[0]:5.0f} MB/s"
+            f" | ratio {ours[0] / ref[0]:.2f} (CPU {ours[1] / ref[1]:.2f})"
+        )
 
 
 if __name__ == "__main__":
