@@ -183,7 +183,7 @@ def test_blender_imports_52_bones_with_our_weights(exported, tmp_path):
     blender = shutil.which("blender")
     if blender is None:
         pytest.skip("blender is not installed (Debian package blender)")
-    path, character, _ = exported
+    path, character, clip = exported
     dump = tmp_path / "dump.json"
     # Blender embeds the Python found first on PATH; a virtualenv/pyenv of the same
     # version would shadow the system one that holds Blender's numpy.
@@ -223,6 +223,10 @@ def test_blender_imports_52_bones_with_our_weights(exported, tmp_path):
             dense[i, names.index(name)] = w
     np.testing.assert_allclose(dense, character.rig.dense_weights(), atol=1e-5)
     assert len(d["actions"]) == 1
+    # Blender plays the motion as our forward kinematics does (first and last key).
+    world = S.forward_kinematics(S.TEMPLATE_HEADS, clip.local_rotations(), clip.root_translation)
+    for posed, frame in zip(d["posed"], (0, clip.num_frames - 1), strict=True):
+        np.testing.assert_allclose([posed[n] for n in names], world[frame, :, :3, 3], atol=1e-5)
 
 
 def test_bad_inputs_raise_splatrig_error(tmp_path):

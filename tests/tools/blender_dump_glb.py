@@ -33,6 +33,14 @@ names = [g.name for g in mesh.vertex_groups]
 positions = [to_gltf(mesh.matrix_world @ v.co) for v in mesh.data.vertices]
 weights = [{names[g.group]: g.weight for g in v.groups if g.weight > 0} for v in mesh.data.vertices]
 actions = [a.name for a in bpy.data.actions]
+# Posed joint heads at the first and the last key of the imported animation.
+posed = []
+if arm.animation_data and arm.animation_data.action:
+    start, end = arm.animation_data.action.frame_range
+    for frame in (start, end):
+        whole = int(frame)
+        bpy.context.scene.frame_set(whole, subframe=frame - whole)
+        posed.append({p.name: to_gltf(arm.matrix_world @ p.head) for p in arm.pose.bones})
 with open(dst, "w") as f:
     json.dump(
         {
@@ -42,6 +50,7 @@ with open(dst, "w") as f:
             "positions": positions,
             "weights": weights,
             "actions": actions,
+            "posed": posed,
         },
         f,
     )
