@@ -90,3 +90,23 @@ def test_bad_inputs(character, tmp_path):
     with pytest.raises(SplatrigError, match="manifest"):
         load_rigged_splats(tmp_path / "busy")
     assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_package_matches_splatrig_animate_skinning(tmp_path):
+    """With blended weights the package (float16 top-4 weights, DQ bones) reproduces the
+    frames ``splatrig animate`` writes (Warp DQS with the rig's float32 weights)."""
+    from splatrig.animate import frame_transforms
+    from splatrig.gaussians import load_ply
+    from splatrig.skinning import skin
+
+    c = make_character(seed=12)
+    path = tmp_path / "in.ply"
+    save_ply(make_gaussians(len(c.vertices), seed=2, sh_degree=0, points=c.vertices), path)
+    clip = make_clip(frames=3, seed=4)
+    write_rigged_splats(tmp_path / "m.rsplat", path, c.rig, clip)
+    pkg = load_rigged_splats(tmp_path / "m.rsplat")
+    g = load_ply(path)
+    transforms = frame_transforms(c.rig, clip).astype(np.float32)
+    for f in range(3):
+        ours = skin(g, (c.rig.weight_indices, c.rig.weight_values), transforms[f]).means
+        np.testing.assert_allclose(_posed_by_package(pkg, f), ours, atol=2e-4)
