@@ -252,3 +252,20 @@ def test_bad_inputs_raise_splatrig_error(tmp_path):
     junk.write_bytes(b"glTF" + b"\x02\0\0\0" + b"\xff" * 20)
     with pytest.raises(SplatrigError, match="junk.glb"):
         read_glb(junk)
+
+
+def test_vertex_colours_come_through(tmp_path):
+    character = make_character(seed=6)
+    colors = np.random.default_rng(1).integers(0, 256, (len(character.vertices), 4), dtype=np.uint8)
+    character.uv = None
+    character.source = trimesh.Trimesh(
+        character.vertices, character.faces, vertex_colors=colors, process=False
+    )
+    write_rigged_glb(tmp_path / "c.glb", character.rig, character)
+    doc, binary = read_glb(tmp_path / "c.glb")
+    attrs = doc["meshes"][0]["primitives"][0]["attributes"]
+    assert "TEXCOORD_0" not in attrs and "animations" not in doc
+    np.testing.assert_array_equal(accessor_array(doc, binary, attrs["COLOR_0"]), colors)
+    if shutil.which("node"):
+        issues = _validate(tmp_path / "c.glb")
+        assert issues["numErrors"] == 0, issues["messages"]
