@@ -85,9 +85,9 @@ def load_weights(
             raise SplatrigError(f"not a readable weights file ({e})", p) from None
         if meta.get("format") != "splatrig-rignet":
             raise SplatrigError(f"not splatrig network weights (format={meta.get('format')!r})", p)
-    model = RigModel(NetConfig.from_json(meta["config"]))
     try:
+        model = RigModel(NetConfig.from_json(meta["config"]))
         model.load_state_dict({k: v.float() for k, v in state.items()})
-    except RuntimeError as e:
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise SplatrigError(f"weights do not match the network ({e})", paths[0]) from None
     return model.to(device).eval(), json.loads(meta.get("notes", "{}"))
