@@ -138,7 +138,12 @@ def evaluate(
     results: list[Result] = []
     notes: list[str] = []
     for path in characters:
-        cases, extra = character_cases(path, animations, frames, splats)
+        try:
+            cases, extra = character_cases(path, animations, frames, splats)
+        except SplatrigError as e:
+            notes.append(f"{path.name}: skipped ({e.problem})")
+            log(f"{path.name}: skipped ({e.problem})")
+            continue
         notes += extra
         for case in cases:
             for method in methods:
