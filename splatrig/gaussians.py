@@ -295,6 +295,8 @@ def load_ply(path: str | os.PathLike) -> Gaussians:
     vertex = header.element("vertex")
     if vertex is None:
         raise SplatrigError("PLY file has no 'vertex' element", path)
+    if header.element("chunk") is not None and any(p.name == "packed_position" for p in vertex.properties):
+        raise SplatrigError("a compressed (SuperSplat) PLY, not an INRIA 3DGS PLY", path)
     degree = _vertex_layout(vertex.properties, path)
     n = vertex.count
     if n == 0:

@@ -12,6 +12,7 @@ header claiming 10¹⁸ vertices fails at once instead of exhausting memory.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -237,17 +238,20 @@ def read_element(path: str | os.PathLike, header: PlyHeader, name: str) -> Itera
 
 
 def _read_ascii(path: Path, header: PlyHeader, element: PlyElement, start: int) -> np.ndarray:
-    with open(path, "rb") as f:
-        f.seek(header.data_offset)
-        tokens = f.read().split()
     width = len(element.properties)
-    values = tokens[start : start + element.count * width]
-    if len(values) != element.count * width:
+    needed = start + element.count * width
+    with open(path, "rb") as f, warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # numpy's "could not be read to its end"
+        f.seek(header.data_offset)
+        try:
+            values = np.fromfile(f, dtype=np.float64, count=needed, sep=" ") if needed else np.empty(0)
+        except (ValueError, DeprecationWarning):
+            raise SplatrigError(
+                f"ascii body holds a non-number before the end of {element.name!r}", path
+            ) from None
+    if len(values) != needed:
         raise SplatrigError(f"truncated: ascii body ends inside element {element.name!r}", path)
-    try:
-        table = np.array(values, dtype=np.bytes_).astype(np.float64).reshape(element.count, width)
-    except ValueError:
-        raise SplatrigError(f"ascii body of element {element.name!r} holds a non-number", path) from None
+    table = values[start:].reshape(element.count, width)
     out = np.empty(element.count, dtype=element.dtype())
     for i, p in enumerate(element.properties):
         with np.errstate(invalid="ignore", over="ignore"):
