@@ -8,8 +8,9 @@ into the chain by construction:
    Mixamo names with any prefix, or a user map). Unmapped bones (e.g. CMU fingers)
    keep identity local rotations, i.e. they follow their parent rigidly.
 2. Pick a reference pose: a frame (CMU's frame 0 is a T-pose) or ``"rest"`` (all
-   rotations zero: the bind pose MakeHuman's clips are authored against); ``"auto"``
-   takes whichever of frame 0 and rest is closer to a T-pose.
+   rotations zero: the bind pose MakeHuman's clips are authored against; a glTF skin's
+   bind pose); ``"auto"`` takes whichever of frame 0 and rest is closer to a T-pose.
+   A reference frame 0 the capture jumps away from is dropped from the output.
 3. Detect the source's axes in the reference pose: up = hips → head snapped to the
    nearest file axis (so Y-up and Z-up files both work), left = right → left hip and
    shoulder (heading kept), forward = left × up. ``C`` maps file axes to canonical.
