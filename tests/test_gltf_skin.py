@@ -15,6 +15,8 @@ from splatrig.evaluation.gltf_skin import load_skinned
 from splatrig.skeleton import BONE_INDEX
 
 CHARACTERS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "characters"
+#: Characters whose file's default node pose is not their bind pose.
+SAVED_POSED = {"lumberjack"}
 
 # Mesh space = armature space (as Blender exports): joints at Hips (0,1,0), Spine (0,2,0),
 # Hair (0,3,0); the root node above the skeleton scales by 2 and moves by +1 in z.
@@ -246,6 +248,15 @@ def test_real_character_bind_pose(path: Path) -> None:
     # Upright, feet near the floor, a human-sized aspect.
     assert c.vertices[:, 1].min() > -0.05 * c.height
     assert 0.2 * c.height < np.ptp(c.vertices[:, 0]) < 1.5 * c.height
+    # Independent of the placement logic: the file's own rest node pose, skinned by the
+    # glTF equation, is the bind pose for every character except the lumberjack, whose
+    # file was saved in another pose (its bind pose comes from the inverse bind matrices).
+    rest = c.skin(c.joint_world(c.nodes.world()))
+    gap = np.abs(rest - c.vertices).max() / c.height
+    if path.stem in SAVED_POSED:
+        assert gap > 0.01
+    else:
+        assert gap < 1e-5
     bm = map_bones(c)
     for bone in ("Hips", "Head", "LeftArm", "RightForeArm", "LeftUpLeg", "RightLeg"):
         assert bm.present[BONE_INDEX[bone]], bone
