@@ -15,17 +15,17 @@ order, R = phenotype basis rank):
   (``phenotype_mask`` (624, 26) and ``anchor.<name>`` give ``w`` from the 6 phenotype
   values; see :mod:`splatrig.factory.body`). A PCA truncation of anny's exact basis
   over the phenotype box the generator samples (error printed by :func:`build_asset`).
-* ``local_index`` (nnz,) i32 (flat vertex index), ``local_shape`` (nnz,) i16,
+* ``local_index`` (nnz,) i16 (vertex index), ``local_shape`` (nnz,) i16,
   ``local_delta`` (nnz, 3) f16: sparse local-change blend shapes, 2 per label
   (``+`` then ``-`` direction); labels in the metadata.
-* ``skin_faces`` (F, 3) i32: skin triangles (``body`` group plus eyes; helper
+* ``skin_faces`` (F, 3) i16: skin triangles (``body`` group plus eyes; helper
   geometry removed). ``skin_region`` (F,) u8: 0 body, 1 eye.
 * ``weight_index`` / ``weight_value`` (V, 6) u8 / f16: normalised skin weights.
 * ``head_index`` / ``head_weight``, ``tail_index`` / ``tail_weight`` (J, K): bone-end
   regressors (mean of vertex sets, padded with weight 0).
-* per proxy ``p`` (``proxy<k>.*``): ``bind_index`` (P, 3) i32, ``bind_weight`` (P, 3)
-  f32, ``offset`` (P, 3) f32 metres, ``scale_ref`` (3, 2) i32, ``scale_dist`` (3,) f32
-  metres, ``faces`` (Fp, 3) i32, ``hidden_faces`` (H,) i32 skin faces it hides,
+* per proxy ``p`` (``proxy<k>.*``): ``bind_index`` (P, 3) i16, ``bind_weight`` (P, 3)
+  f32, ``offset`` (P, 3) f32 metres, ``scale_ref`` (3, 2) i16, ``scale_dist`` (3,) f32
+  metres, ``faces`` (Fp, 3) i16, ``hidden_faces`` (H,) i16 skin faces it hides,
   ``weight_index`` / ``weight_value`` (P, 8): inherited weights (top 8, renormalised).
 * ``pose_bank`` (M, J, 4) f16: local rotations (w, x, y, z quaternions relative to the
   T-pose) of motion-capture frames, when motions were given.
@@ -253,7 +253,7 @@ def build_asset(
     local = anny_to_canonical(model.blendshapes[rows].double())  # (L, V, 3)
     nz = local.abs().amax(-1) > 1e-6
     shape_id, vertex_id = torch.nonzero(nz, as_tuple=True)
-    tensors["local_index"] = vertex_id.int()
+    tensors["local_index"] = vertex_id.short()
     tensors["local_shape"] = shape_id.short()
     tensors["local_delta"] = local[shape_id, vertex_id].half()
 
@@ -264,7 +264,7 @@ def build_asset(
         skin.append(tri)
         region.append(np.full(len(tri), code, dtype=np.uint8))
     skin_faces = np.concatenate(skin)
-    tensors["skin_faces"] = torch.from_numpy(skin_faces).int()
+    tensors["skin_faces"] = torch.from_numpy(skin_faces).short()
     tensors["skin_region"] = torch.from_numpy(np.concatenate(region))
 
     # Skin weights, in splatrig's bone order, normalised.
@@ -294,13 +294,13 @@ def build_asset(
             hidden = np.isin(skin_set, proxy.delete_verts).any(axis=1)
             idx, val = _top_weights(inherit_weights(proxy, dense_np), PROXY_WEIGHTS)
             arrays = {
-                "bind_index": proxy.bind_index.astype(np.int32),
+                "bind_index": proxy.bind_index.astype(np.int16),
                 "bind_weight": proxy.bind_weight.astype(np.float32),
                 "offset": proxy.offset.astype(np.float32),
-                "scale_ref": proxy.scale_ref.astype(np.int32),
+                "scale_ref": proxy.scale_ref.astype(np.int16),
                 "scale_dist": proxy.scale_dist.astype(np.float32),
-                "faces": proxy.faces.astype(np.int32),
-                "hidden_faces": np.nonzero(hidden)[0].astype(np.int32),
+                "faces": proxy.faces.astype(np.int16),
+                "hidden_faces": np.nonzero(hidden)[0].astype(np.int16),
                 "weight_index": idx.astype(np.uint8),
                 "weight_value": val.astype(np.float16),
             }
@@ -323,6 +323,8 @@ def build_asset(
         ),
     }
     path = Path(path)
+    if max(n_vertices, len(skin_faces)) > np.iinfo(np.int16).max:
+        raise SplatrigError("mesh too large for the asset's int16 indices")
     tensors = {k: v.contiguous() for k, v in tensors.items()}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
