@@ -61,7 +61,8 @@ class Mesh:
 def _bind_placed_gltf(path: Path) -> tuple[Any, str] | None:
     """For a glTF-family file with skinned meshes, the file's JSON rewritten so that each
     skinned mesh node is a scene root placed by its skin's bind pose, with every buffer
-    inlined (to load with trimesh as ``gltf``); ``None`` when nothing is skinned."""
+    inlined (to load with trimesh as ``gltf``); ``None`` when nothing is skinned or the
+    skin cannot be evaluated (then trimesh's plain node placement is used)."""
     from .evaluation.gltf_skin import GltfDocument, load_skinned
 
     gl = GltfDocument(path)
@@ -77,7 +78,10 @@ def _bind_placed_gltf(path: Path) -> tuple[Any, str] | None:
     skinned = [i for i in sorted(reachable) if "skin" in nodes[i] and "mesh" in nodes[i]]
     if not skinned:
         return None
-    placement = load_skinned(path).mesh_to_world
+    try:
+        placement = load_skinned(path).mesh_to_world
+    except SplatrigError:
+        return None  # a skin the strict loader refuses: keep trimesh's node placement
     for node in nodes:
         if "children" in node:
             node["children"] = [c for c in node["children"] if c not in skinned]
