@@ -24,7 +24,7 @@ import torch
 from ..errors import SplatrigError
 from ..gaussians import Gaussians
 from ..rigfile import Rig
-from ..skeleton import PARENTS
+from ..skeleton import NUM_LEVELS, PARENTS
 from .geometry import (
     centre_and_scale,
     hand_focus_indices,
@@ -32,7 +32,7 @@ from .geometry import (
     pca_frame,
     rotation_from_6d,
 )
-from .network import BoneOutputs, RigModel
+from .network import ROT6D, BoneOutputs, RigModel
 from .postprocess import postprocess
 from .targets import HANDS
 from .weights_io import DEFAULT_WEIGHTS, load_weights
@@ -111,14 +111,22 @@ class Rigger:
 
     @torch.no_grad()
     def fine(
-        self, pts_w: torch.Tensor, nrm_w: torch.Tensor | None, hands: torch.Tensor, seed: int = 0
+        self,
+        pts_w: torch.Tensor,
+        nrm_w: torch.Tensor | None,
+        hands: torch.Tensor,
+        seed: int = 0,
+        levels: int = NUM_LEVELS,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Fine stage on (S, 3) working-frame points -> (latents, bone tokens, outputs (1, 52, 18))."""
+        """Fine stage on (S, 3) working-frame points -> (latents, bone tokens, outputs (1, 52, 18));
+        ``levels`` = 1 decodes the hips only."""
         gen = torch.Generator(device="cpu").manual_seed(seed + 1)
         n = min(self.model.cfg.fine.num_points, pts_w.shape[0])
         idx = hand_focus_indices(pts_w[None].cpu(), hands[None].cpu(), n, generator=gen)[0].to(pts_w.device)
         with self.amp:
-            return self.model.fine(pts_w[idx][None], None if nrm_w is None else nrm_w[idx][None])
+            return self.model.fine(
+                pts_w[idx][None], None if nrm_w is None else nrm_w[idx][None], levels=levels
+            )
 
     @torch.no_grad()
     def weights(
@@ -169,20 +177,15 @@ class Rigger:
         if nrm_w is not None and not shape.oriented:
             nrm_w = orient_normals(pts_w, nrm_w, anchors)
         hands = rough[list(HANDS)]
-        for it in range(refine + 1):
-            lat, tokens, out = self.fine(pts_w, nrm_w, hands, seed)
-            bones = BoneOutputs.from_raw(out.float())
-            if it == refine:
-                break
+        for _ in range(refine):
             # The hips' predicted pose-to-rest rotation is the frame's residual error.
-            fix = rotation_from_6d(out[0, 0, 12:18].float())
+            out = self.fine(pts_w, nrm_w, hands, seed, levels=1)[2]
+            fix = rotation_from_6d(out[0, 0, ROT6D].float())
             m = fix @ m
-            pts_w, hands = (
-                pts_w @ fix.transpose(0, 1),
-                bones.posed_heads[0, list(HANDS)] @ fix.transpose(0, 1),
-            )
-            nrm_w = None if nrm_w is None else nrm_w @ fix.transpose(0, 1)
-            anchors = anchors @ fix.transpose(0, 1)
+            pts_w, hands, anchors = pts_w @ fix.T, hands @ fix.T, anchors @ fix.T
+            nrm_w = None if nrm_w is None else nrm_w @ fix.T
+        lat, tokens, out = self.fine(pts_w, nrm_w, hands, seed)
+        bones = BoneOutputs.from_raw(out.float())
 
         q = _tensor(shape.queries, dev)
         q_w = to_w(q, m)

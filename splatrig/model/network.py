@@ -179,23 +179,24 @@ class BoneDecoder(nn.Module):
             return x, self.head(x.float()) + self.bias
 
     def forward(
-        self, latents: torch.Tensor, teacher: torch.Tensor | None = None
+        self, latents: torch.Tensor, teacher: torch.Tensor | None = None, levels: int = NUM_LEVELS
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Latents (B, M, C) -> (tokens (B, 52, C), outputs (B, 52, 18)).
 
         With ``teacher`` (B, 52, >=12) ground-truth bone values, one pass conditioned on
-        the true parents (training). Without, next-child-bone prediction: 11 passes, each
-        fixing the bones of one tree level from the already predicted parents.
+        the true parents (training). Without, next-child-bone prediction: one pass per
+        tree level, each fixing that level's bones from the already predicted parents;
+        ``levels`` < 11 stops early (only the first ``levels`` levels are valid).
         """
         kvs = [blk.context(latents) for blk in self.blocks]
         if teacher is not None:
             return self.step(kvs, parent_values(teacher))
         b = latents.shape[0]
         out = torch.zeros(b, NUM_BONES, BONE_OUT, device=latents.device)
-        levels = torch.as_tensor(LEVELS, device=latents.device)
-        for level in range(NUM_LEVELS):
+        bone_level = torch.as_tensor(LEVELS, device=latents.device)
+        for level in range(levels):
             tokens, step_out = self.step(kvs, parent_values(out).to(latents.dtype))
-            at = levels == level
+            at = bone_level == level
             out[:, at] = step_out[:, at]
         return tokens, out
 
@@ -252,10 +253,11 @@ class FineNet(nn.Module):
         points: torch.Tensor,
         normals: torch.Tensor | None,
         teacher: torch.Tensor | None = None,
+        levels: int = NUM_LEVELS,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """-> (latents (B, M, C), bone tokens (B, 52, C), bone outputs (B, 52, 18))."""
         lat = self.encoder(points, normals)
-        tokens, out = self.bones(lat, teacher)
+        tokens, out = self.bones(lat, teacher, levels)
         return lat, tokens, out
 
 
