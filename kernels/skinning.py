@@ -245,7 +245,7 @@ def sym_eig3(a: wp.mat33) -> wp.mat33:
     eigenvalues are the diagonal of ``Vᵀ A V``. (Warp's eig3/svd3 are approximate, about
     1e-3 relative, which is not float32 accuracy.)"""
     v = wp.identity(n=3, dtype=wp.float32)
-    for _sweep in range(6):
+    for _sweep in range(4):
         g = givens(a[0, 0], a[1, 1], a[0, 1])
         p = wp.mat33(g[0], g[1], 0.0, -g[1], g[0], 0.0, 0.0, 0.0, 1.0)
         a = wp.transpose(p) * a * p
