@@ -1,1 +1,8 @@
+"""Evaluation of rigs on real rigged characters (``splatrig eval``).
 
+Modules: :mod:`.gltf_skin` (skinned glTF/GLB/VRM loader), :mod:`.bone_map` (naming
+schemes and manual maps -> Mixamo-52), :mod:`.cases` (ground-truth test cases),
+:mod:`.metrics` (METRICS.md definitions), :mod:`.skinning` (dense LBS and the fixed
+motion), :mod:`.scoring` (all metrics for one prediction), :mod:`.baselines` (nearest
+bone, libigl harmonic, Blender automatic weights), :mod:`.harness` (tables).
+"""
