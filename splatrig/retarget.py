@@ -354,6 +354,22 @@ def reference_is_a_jump(world: np.ndarray, min_degrees: float = 20.0, ratio: flo
     return bool(turn[0] > min_degrees and turn[0] > ratio * np.median(turn[1:]))
 
 
+_FEET = [BONE_INDEX[f"{s}{b}"] for s in ("Left", "Right") for b in ("Foot", "ToeBase")]
+
+
+def ground_offset(
+    rest_heads: np.ndarray, local_rotations: np.ndarray, root: np.ndarray, percentile: float = 10.0
+) -> float:
+    """Vertical root shift putting the feet on the rest floor.
+
+    The floor is the lowest foot/toe head of the T-pose ``rest_heads``; the clip's foot
+    height is the ``percentile`` of its per-frame lowest foot/toe head (so a few frames of
+    a jump or a slipping foot do not decide it). Shapes: (52, 3), (F, 52, 3, 3), (F, 3).
+    """
+    feet = forward_kinematics(rest_heads, local_rotations, root)[:, _FEET, 1, 3].min(axis=1)
+    return float(rest_heads[_FEET, 1].min() - np.percentile(feet, percentile))
+
+
 def _leg_length(pos: Mapping[str, np.ndarray]) -> float:
     return 0.5 * sum(
         float(
@@ -377,6 +393,7 @@ def retarget(
     stride: int = 1,
     fps: float | None = None,
     keep_reference: bool | None = None,
+    ground: bool = True,
 ) -> Clip:
     """Retarget ``motion`` onto a Mixamo-52 skeleton with T-pose heads ``rest_heads``.
 
@@ -399,6 +416,10 @@ def retarget(
         keep_reference: whether the output keeps reference frame 0. ``None`` (default)
             drops it when it is a jump away from the motion, as in CMU's cgspeed clips,
             which start with a T-pose frame before the capture (see :func:`reference_is_a_jump`).
+        ground: shift the root vertically by one constant so the feet touch the target's
+            rest floor in the clip's lowest frames (:func:`ground_offset`); leg-length scaling
+            alone leaves them hovering where the source bends its knees more than in its
+            reference pose.
 
     Returns:
         A :class:`Clip` in the canonical frame.
@@ -490,7 +511,11 @@ def retarget(
     scale = _leg_length({b: rest_heads[BONE_INDEX[b]] for b in REQUIRED}) / source_leg
     root = scale * (frames[:, src["Hips"], :3, 3] - ref_pos["Hips"]) @ axes.T
 
-    clip = Clip(quat.from_matrix(local[first:]), root[first:], motion.fps, motion.path)
+    quats = quat.from_matrix(local[first:])
+    root = root[first:]
+    if ground:
+        root[:, 1] += ground_offset(rest_heads, quat.to_matrix(quats), root)
+    clip = Clip(quats, root, motion.fps, motion.path)
     if fps is not None:
         clip = clip.resample(fps)
     if stride != 1:

@@ -59,7 +59,7 @@ def test_frame_transforms_by_hand():
     turn = np.zeros((2, 3))
     turn[1] = [0, 0, 90]  # ZXY order: the Y angle
     root = np.array([[0, 0, 0], [0.5, -0.1, 2.0]]) + TEMPLATE_HEADS[0]
-    clip = retarget(template_motion(2, euler={"Hips": turn}, root=root), reference=0)
+    clip = retarget(template_motion(2, euler={"Hips": turn}, root=root), reference=0, ground=False)
     t = A.frame_transforms(_rig(4), clip)
     np.testing.assert_allclose(t[0], np.broadcast_to(np.eye(4), (52, 4, 4)), atol=1e-12)
     r = euler_matrix("Y", [90])

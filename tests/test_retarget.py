@@ -52,11 +52,11 @@ def test_root_translation_scaled_by_leg_length_and_in_place():
     inches = 1 / 0.0254
     move = np.array([[0, 0, 0], [10.0, -4.0, 25.0], [20.0, 3.0, 50.0]])  # file units (Z-up inches)
     m = template_motion(3, root=move @ Z_UP.T, scale=inches, axes=Z_UP)
-    clip = retarget(m)
+    clip = retarget(m, ground=False)
     np.testing.assert_allclose(clip.root_translation, move / inches, atol=1e-9)
-    half = retarget(m, TEMPLATE_HEADS * 0.5)  # a character with half the leg length
+    half = retarget(m, TEMPLATE_HEADS * 0.5, ground=False)  # a character with half the leg length
     np.testing.assert_allclose(half.root_translation, 0.5 * move / inches, atol=1e-9)
-    still = retarget(m, in_place=True)
+    still = retarget(m, in_place=True, ground=False)
     np.testing.assert_allclose(still.root_translation[:, [0, 2]], 0, atol=1e-12)
     np.testing.assert_allclose(still.root_translation[:, 1], move[:, 1] / inches, atol=1e-9)
 
@@ -130,11 +130,11 @@ LIMBS = [(f"{s}{a}", f"{s}{b}") for s in ("Left", "Right") for a, b in (("Arm", 
 def test_cmu_walk_first_frame_is_our_tpose_and_bones_follow():
     m = load_bvh(_need(MOTIONS / "cmu" / "02_01.bvh"))
     assert detect_name_map(m)[0] == "cmu"
-    clip = retarget(m, keep_reference=True)
+    clip = retarget(m, keep_reference=True, ground=False)
     np.testing.assert_allclose(clip.local_rotations()[0], EYE, atol=1e-9)
     np.testing.assert_allclose(clip.root_translation[0], 0, atol=1e-12)
     # By default the T-pose frame the capture jumps away from is dropped after alignment.
-    default = retarget(m)
+    default = retarget(m, ground=False)
     assert default.num_frames == m.num_frames - 1
     np.testing.assert_allclose(default.local_quats, clip.local_quats[1:])
     # 344 frames = 2.9 s of walking forward (+Z) at human speed, for a 1.78 m template.
@@ -191,3 +191,14 @@ def test_reference_frame_dropped_only_when_the_motion_jumps_away():
     assert retarget(smooth).num_frames == 6
     assert retarget(smooth, keep_reference=False).num_frames == 5
     assert retarget(jumpy, reference="rest").num_frames == 6  # only a frame reference is dropped
+
+
+def test_ground_plants_the_feet():
+    lift = np.zeros((20, 3))
+    lift[1:, 1] = 0.05  # after the reference frame the whole body floats 5 cm up
+    m = template_motion(20, root=lift + TEMPLATE_HEADS[0])
+    feet = [BONE_INDEX[n] for n in ("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase")]
+    floor = TEMPLATE_HEADS[feet, 1].min()
+    for ground, height in ((False, floor + 0.05), (True, floor)):
+        low = retarget(m, ground=ground).world(TEMPLATE_HEADS)[1:, feet, 1, 3].min(axis=1)
+        np.testing.assert_allclose(low, height, atol=1e-9)

@@ -35,6 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fps", type=float, default=None, help="resample the clip to this frame rate")
     p.add_argument("--compact", action="store_true", help="leave out higher SH coefficients (f_rest_*)")
     p.add_argument("--in-place", action="store_true", help="remove horizontal root travel")
+    p.add_argument("--no-ground", action="store_true", help="do not shift the root to plant the feet")
     p.add_argument("--device", default="cpu", help="skinning device: cpu or cuda (default cpu)")
     p.add_argument("--method", choices=("dqs", "lbs"), default="dqs", help="skinning method (default dqs)")
     p.add_argument(
@@ -140,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
                 align=args.align,
                 in_place=args.in_place,
                 keep_reference=True if args.keep_reference else None,
+                ground=not args.no_ground,
             )
             options = dict(
                 start=args.start,
