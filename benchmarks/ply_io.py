@@ -5,8 +5,10 @@ bytes of the frame's body (62 float32 per splat = 248 MB): what the disk and pag
 allow with no conversion. Each timing is the best of ``--repeats`` runs, each into a
 fresh file name (old files removed first, so neither side pays for replacing one).
 ``--fsync`` adds an ``fsync`` to both sides, so the figures include reaching the disk.
+``--frames N`` also times a sequence export (N frames to N files, then ``os.sync``), the
+sustained case of ``splatrig animate``, where the kernel writes back while we convert.
 
-    python benchmarks/ply_io.py [--splats 1048576] [--repeats 3] [--fsync] [--dir /tmp]
+    python benchmarks/ply_io.py [--splats 1048576] [--repeats 3] [--fsync] [--frames 0] [--dir /tmp]
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ def main() -> None:
     parser.add_argument("--splats", type=int, default=1 << 20)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--fsync", action="store_true", help="include fsync on both sides")
+    parser.add_argument("--frames", type=int, default=0, help="also time a sequence of this many frames")
     parser.add_argument("--dir", default=tempfile.gettempdir(), help="folder for the test files")
     args = parser.parse_args()
 
@@ -90,6 +93,22 @@ def main() -> None:
         body.tofile(raw)
         t_load = _best(lambda: load_ply(ply), args.repeats)
         t_fromfile = _best(lambda: np.fromfile(raw, dtype=np.float32), args.repeats)
+        clear()
+        os.sync()
+        sequence: dict[str, float] = {}
+        writers = (
+            ("tofile", body.tofile),
+            ("save_ply", lambda p: save_ply(g, p)),
+        ) * 2  # alternate, best of 2
+        for label, write_one in writers if args.frames else ():
+            t0 = time.perf_counter()
+            for i in range(args.frames):
+                write_one(Path(tmp) / f"{label}_{i:05d}.ply")
+            os.sync()
+            sequence[label] = min(sequence.get(label, np.inf), time.perf_counter() - t0)
+            for p in Path(tmp).glob(f"{label}_*"):
+                p.unlink()
+            os.sync()
 
     print(f"{args.splats} splats, SH degree 3, {megabytes:.1f} MB per frame, fsync={args.fsync}")
     print("best of", args.repeats, "runs; wall-clock (CPU time of this process)")
@@ -99,6 +118,13 @@ def main() -> None:
             f"{label} {mine} {ours[0] * 1e3:6.1f} ms ({ours[1] * 1e3:6.1f}) {megabytes / ours[0]:5.0f} MB/s"
             f" | {theirs} {ref[0] * 1e3:6.1f} ms ({ref[1] * 1e3:6.1f}) {megabytes / ref[0]:5.0f} MB/s"
             f" | ratio {ours[0] / ref[0]:.2f} (CPU {ours[1] / ref[1]:.2f})"
+        )
+    if args.frames:
+        total = megabytes * args.frames
+        ours, ref = sequence["save_ply"], sequence["tofile"]
+        print(
+            f"sequence of {args.frames} frames + sync: save_ply {total / ours:5.0f} MB/s"
+            f" | tofile {total / ref:5.0f} MB/s | ratio {ours / ref:.2f}"
         )
 
 
