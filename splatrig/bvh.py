@@ -271,6 +271,7 @@ def _parse_hierarchy(tok: _Tokens):
     return names, np.array(parents, dtype=np.int64), np.array(offsets), channels, end_sites
 
 
+_MOTION = re.compile(r"^\s*MOTION\s*$", re.MULTILINE)
 _FRAMES = re.compile(r"^\s*Frames\s*:\s*(\S+)\s*$", re.MULTILINE)
 _FRAME_TIME = re.compile(r"^\s*Frame\s+Time\s*:\s*(\S+)\s*$", re.MULTILINE)
 
@@ -332,9 +333,10 @@ def _is_float(tok: str) -> bool:
 
 def parse_bvh(text: str, path: str = "") -> Motion:
     """Parse BVH ``text``; errors name ``path``."""
-    head, sep, tail = text.partition("MOTION")
-    if not sep:
+    motion = _MOTION.search(text)
+    if motion is None:
         raise SplatrigError("malformed BVH: no MOTION section (not a BVH file, or truncated)", path)
+    head, tail = text[: motion.start()], text[motion.end() :]
     names, parents, offsets, channels, end_sites = _parse_hierarchy(_Tokens(head, path))
     n_channels = sum(len(c) for c in channels)
     if n_channels == 0:

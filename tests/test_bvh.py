@@ -85,6 +85,11 @@ def test_format_roundtrip(tmp_path):
     np.testing.assert_allclose(again.world_positions(), m.world_positions(), atol=1e-9)
 
 
+def test_joint_names_may_contain_keywords(tmp_path):
+    m = load_bvh(_write(tmp_path, TINY.replace("JOINT B", "JOINT MOTION_B").replace("\n", "\r\n")))
+    assert m.names == ["Root", "A", "MOTION_B"] and m.num_frames == 2
+
+
 def test_repeated_offset_last_wins(tmp_path):
     # cgspeed's CMU files repeat OFFSET inside RightShoulder.
     m = load_bvh(_write(tmp_path, TINY.replace("OFFSET 0 2 0", "OFFSET 9 9 9\n    OFFSET 0 2 0")))
