@@ -246,6 +246,33 @@ def test_playing_sends_the_thinned_set_and_pausing_the_full_one():
         v.close()
 
 
+def test_export_button_writes_the_frames_splatrig_animate_writes(tmp_path):
+    from splatrig.viewer.app import Viewer
+
+    from splatrig.animate import frame_transforms
+    from splatrig.commands.view import exporter
+    from splatrig.gaussians import load_ply
+    from splatrig.retarget import Clip
+
+    g, rig, own = stick_character(per_bone=20)
+    quats = np.zeros((3, NUM_BONES, 4))
+    quats[..., 0] = 1.0
+    clip = Clip(quats, np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1], [0.0, 0.0, 0.2]]), fps=10.0)
+    transforms = frame_transforms(rig, clip)
+    v = Viewer(SplatCharacter(g), rig, transforms, 10.0, exporter(g, rig, clip, "cpu"), port=_free_port())
+    try:
+        v.gui_out.value = str(tmp_path / "frames")
+        v.gui_export.value = True  # a click
+        assert "Wrote 3 frames" in v.gui_export_status.content
+    finally:
+        v.close()
+    last = load_ply(tmp_path / "frames" / "frame_00002.ply")
+    hips = own == BONE_INDEX["Hips"]
+    rest = transform_points(np.linalg.inv(a_pose_transforms())[own], g.means)
+    np.testing.assert_allclose(last.means[hips], rest[hips] + [0, 0, 0.2], atol=1e-4)
+    assert (tmp_path / "frames" / "bones.npz").exists()
+
+
 def test_view_command_refuses_bad_arguments_clearly(tmp_path, capsys):
     from splatrig.cli import main
     from splatrig.gaussians import save_ply

@@ -23,7 +23,17 @@ from splatrig.skeleton import BONE_INDEX, BONE_NAMES
 
 from . import colors as colorings
 from .character import MeshCharacter, SplatCharacter, decimation
-from .poses import ANIMATED, INPUT, REST, Pose, frame_pose, input_pose, posed_bones, rest_pose
+from .poses import (
+    ANIMATED,
+    INPUT,
+    REST,
+    Pose,
+    frame_pose,
+    input_pose,
+    posed_bones,
+    rest_pose,
+    transform_points,
+)
 
 #: Seconds without a change before the full-resolution set replaces the decimated one.
 SETTLE_S = 0.3
@@ -154,15 +164,27 @@ class Viewer:
     # ------------------------------------------------------------------ building
 
     def _frame_camera(self) -> None:
-        """Look at the character's front (+Z in the canonical frame) from a distance fitting its height."""
+        """Frame the character (and, with a clip, the ground its hips cover) from the front
+        (+Z in the canonical frame), or from its left side when the clip travels along Z."""
         pose = input_pose(self.rig)
         pts = self._input_points(pose)
         lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
-        centre, height = (lo + hi) / 2, float(max(hi - lo)) or 1.0
-        self._scale = height
+        self._scale = float(max(hi - lo)) or 1.0
+        side = False
+        if self.frames is not None:
+            hips = self.rig.heads[BONE_INDEX["Hips"]]
+            travel = transform_points(self.frames[:, BONE_INDEX["Hips"]], hips)
+            travel = travel - transform_points(pose.display, hips)
+            lo, hi = lo + np.minimum(travel.min(axis=0), 0), hi + np.maximum(travel.max(axis=0), 0)
+            extent = travel.max(axis=0) - travel.min(axis=0)
+            side = extent[2] > max(extent[0], 0.5 * self._scale)
+        centre, (ex, ey, ez) = (lo + hi) / 2, hi - lo
+        # 75° vertical field of view, a landscape window: fit the height, and the width.
+        distance = max(1.3 * ey, 0.6 * (ez if side else ex), 1e-6)
+        direction = np.array((1.0, 0.08, 0.15) if side else (0.15, 0.08, 1.0))
         cam = self.server.initial_camera
         cam.look_at = tuple(centre)
-        cam.position = tuple(centre + np.array([0.2 * height, 0.1 * height, 1.3 * height]))
+        cam.position = tuple(centre + direction / np.linalg.norm(direction) * distance)
         cam.up = (0.0, 1.0, 0.0)
 
     def _input_points(self, pose: Pose) -> np.ndarray:
@@ -206,7 +228,7 @@ class Viewer:
             self.gui_frame.on_update(lambda _: self._update(frame=int(self.gui_frame.value)))
             self.gui_play = gui.add_button_group("Playback", ["Play", "Pause"])
             self.gui_play.on_click(lambda _: self._on_play(self.gui_play.value == "Play"))
-            self.gui_fps = gui.add_number("FPS", float(fps), min=1.0, max=120.0, step=1.0)
+            self.gui_fps = gui.add_number("FPS", round(float(fps), 2), min=1.0, max=120.0, step=1.0)
         with gui.add_folder("Export", visible=has_clip and export is not None):
             self.gui_out = gui.add_text("Folder", default_out)
             self.gui_export = gui.add_button("Export frames")

@@ -11,7 +11,7 @@ HELP = "open a character (splats or mesh), its skeleton, weights and animation i
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="INPUT", help="3DGS .ply splats, or a mesh (.obj/.glb/.ply)")
     p.add_argument("--rig", help="its rig; default: INPUT with .rig.safetensors, if present")
-    p.add_argument("--motion", metavar="CLIP", help="a BVH clip to play (needs a rig)")
+    p.add_argument("--motion", metavar="CLIP", help="BVH or glTF clip, or walk / dance / jump (needs a rig)")
     p.add_argument("--in-place", action="store_true", help="play the clip without horizontal root travel")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: every interface)")
     p.add_argument("--port", type=int, default=8080, help="port (the next free one if taken)")
@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--play-budget", type=int, default=100_000, help="most splats sent per frame while playing"
     )
     p.add_argument("--bone", help="start coloured by this bone's weights (e.g. LeftArm)")
+    p.add_argument("--colour", choices=("own", "weight", "dominant"), help="start with this colouring")
+    p.add_argument("--pose", choices=("input", "rest", "animated"), help="start in this pose")
+    p.add_argument("--frame", type=int, default=0, help="start at this clip frame")
     p.add_argument("--out", default="frames", help="folder the 'export frames' button writes to")
     p.add_argument("--screenshot", metavar="PNG", help="save a headless-Chromium screenshot and exit")
     p.add_argument("--size", default="1280x720", help="screenshot size WxH")
@@ -30,16 +33,14 @@ def default_rig_path(input_path: Path) -> Path:
     return input_path.with_name(input_path.stem + ".rig.safetensors")
 
 
-def load_character(path: Path, device: str):
-    """A :class:`~splatrig.viewer.character.SplatCharacter` for 3DGS PLYs, else a mesh character
-    (grey, or the file's own vertex colours)."""
+def character_of(loaded, device: str):
+    """The viewer's :class:`~splatrig.viewer.character.SplatCharacter` for splats, else a mesh
+    character (grey, or the file's own vertex colours)."""
     import numpy as np
 
     from splatrig.gaussians import Gaussians
-    from splatrig.mesh import load_input
     from splatrig.viewer.character import MeshCharacter, SplatCharacter
 
-    loaded = load_input(path)
     if isinstance(loaded, Gaussians):
         return SplatCharacter(loaded, device=device)
     visual = getattr(loaded.source, "visual", None)
@@ -49,17 +50,47 @@ def load_character(path: Path, device: str):
     return MeshCharacter(loaded.vertices, loaded.faces, colors, device=device)
 
 
+def load_motion(spec: str):
+    """A BVH file, a glTF/GLB/VRM with animations (its first), or a bundled clip name (``walk``)."""
+    from splatrig.bvh import bundled_motion, load_bvh
+
+    path = Path(spec)
+    if path.suffix.lower() in (".glb", ".gltf", ".vrm"):
+        from splatrig.gltf_motion import load_gltf_motion
+
+        return load_gltf_motion(path)
+    return load_bvh(path if path.exists() or path.suffix else bundled_motion(spec))
+
+
+def exporter(loaded, rig, clip, device: str):
+    """The "export frames" action: ``out -> message``, writing what ``splatrig animate --out OUT``
+    writes (PLY frames and ``bones.npz``; a partial folder of the same animation resumes)."""
+    from splatrig.animate import animate, animate_mesh
+    from splatrig.gaussians import Gaussians
+
+    def export(out: Path) -> str:
+        write = animate if isinstance(loaded, Gaussians) else animate_mesh
+        paths = write(loaded, rig, clip, out, device=device, progress=False)
+        return f"Wrote {len(paths)} frames to `{out}`"
+
+    return export
+
+
 def run(args: argparse.Namespace) -> int:
     from splatrig.errors import SplatrigError
+    from splatrig.mesh import load_input
     from splatrig.rigfile import load_rig
     from splatrig.skeleton import BONE_INDEX
 
     input_path = Path(args.input)
-    character = load_character(input_path, args.device)
+    loaded = load_input(input_path)
+    character = character_of(loaded, args.device)
     rig_path = Path(args.rig) if args.rig else default_rig_path(input_path)
     rig = load_rig(rig_path) if args.rig or rig_path.exists() else None
     if rig is None:
-        print(f"splatrig view: no rig ({rig_path} not found): showing the character alone")
+        print(
+            f"splatrig view: no rig ({rig_path} not found; `splatrig rig` makes one): showing the input alone"
+        )
     elif rig.num_points != len(character):
         raise SplatrigError(
             f"the rig has weights for {rig.num_points} points but {input_path} has {len(character)}", rig_path
@@ -71,19 +102,15 @@ def run(args: argparse.Namespace) -> int:
     if args.motion:
         if rig is None:
             raise SplatrigError("--motion needs a rig (--rig RIG)", input_path)
-        from splatrig.animate import animate, frame_transforms
-        from splatrig.bvh import load_bvh
+        from splatrig.animate import frame_transforms
         from splatrig.retarget import retarget
 
-        clip = retarget(load_bvh(args.motion), rig.rest_heads, in_place=args.in_place)
+        clip = retarget(load_motion(args.motion), rig.rest_heads, in_place=args.in_place)
         frames, fps = frame_transforms(rig, clip).astype("float32"), clip.fps
-        if character.kind == "splats":
+        export = exporter(loaded, rig, clip, args.device)
 
-            def export(out: Path) -> str:
-                paths = animate(character.gaussians, rig, clip, out, device=args.device, progress=False)
-                return f"Wrote {len(paths)} frames to `{out}`"
-
-    from splatrig.viewer.app import Viewer
+    from splatrig.viewer.app import DOMINANT, OWN, WEIGHT, Viewer
+    from splatrig.viewer.poses import ANIMATED, INPUT, REST
 
     viewer = Viewer(
         character,
@@ -98,6 +125,12 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.bone is not None:
         viewer.select_bone(args.bone)
+    if args.colour is not None:
+        viewer.gui_coloring.value = {"own": OWN, "weight": WEIGHT, "dominant": DOMINANT}[args.colour]
+    if args.pose is not None:
+        viewer.set_pose({"input": INPUT, "rest": REST, "animated": ANIMATED}[args.pose])
+    if frames is not None:
+        viewer.gui_frame.value = min(max(args.frame, 0), len(frames) - 1)
     if args.screenshot:
         return _screenshot(viewer, args)
     print(f"splatrig view: open {viewer.url} in a browser (Ctrl-C to stop)", flush=True)
