@@ -205,7 +205,9 @@ def _parse_hierarchy(tok: _Tokens):
             if len(stack) >= _MAX_DEPTH or len(names) >= _MAX_JOINTS:
                 raise tok.fail("hierarchy too deep or too many joints")
             if pending == "End":
-                tok.expect("Site")
+                site = tok.next("'Site'")
+                if site.lower() != "site":
+                    raise tok.fail(f"expected 'Site' after 'End', got {site!r}")
                 tok.expect("{")
                 if parent < 0 or parent in end_sites:
                     raise tok.fail("End Site outside a joint or repeated")
@@ -249,10 +251,10 @@ def _parse_hierarchy(tok: _Tokens):
                 chans.append(canon)
             channels[parent] = tuple(chans)
             seen_channels = True
-        elif word in ("JOINT", "End"):
+        elif word in ("JOINT", "End", "end"):
             if not seen_offset:
                 raise tok.fail(f"joint {names[parent]!r} has no OFFSET before its children")
-            pending = word
+            pending = "End" if word.lower() == "end" else word
         elif word == "}":
             if not seen_offset:
                 raise tok.fail(f"joint {names[parent]!r} has no OFFSET")

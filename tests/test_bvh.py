@@ -86,8 +86,9 @@ def test_format_roundtrip(tmp_path):
 
 
 def test_joint_names_may_contain_keywords(tmp_path):
-    m = load_bvh(_write(tmp_path, TINY.replace("JOINT B", "JOINT MOTION_B").replace("\n", "\r\n")))
-    assert m.names == ["Root", "A", "MOTION_B"] and m.num_frames == 2
+    text = TINY.replace("JOINT B", "JOINT MOTION_B").replace("End Site", "End site", 1).replace("\n", "\r\n")
+    m = load_bvh(_write(tmp_path, text))
+    assert m.names == ["Root", "A", "MOTION_B"] and m.num_frames == 2 and sorted(m.end_sites) == [1, 2]
 
 
 def test_repeated_offset_last_wins(tmp_path):
