@@ -248,3 +248,37 @@ def test_normals_point_outwards_and_hand_share_is_honoured(gen):
     on_hand = s["weights"][..., [i for i, n in enumerate(BONE_INDEX) if "Hand" in n]].sum(-1) > 0.5
     assert on_hand[:, -int(0.4 * 4096) :].float().mean() > 0.95
     assert on_hand[:, : 4096 - int(0.4 * 4096)].float().mean() < 0.2
+
+
+def test_torch_forward_kinematics_matches_skeleton_reference():
+    from splatrig.factory.kinematics import forward_kinematics
+    from splatrig.skeleton import TEMPLATE_HEADS
+    from splatrig.skeleton import forward_kinematics as reference
+
+    g = torch.Generator().manual_seed(1)
+    local = DQ.axis_angle_to_matrix(0.7 * torch.randn(2, 52, 3, generator=g, dtype=torch.float64))
+    heads = torch.from_numpy(TEMPLATE_HEADS).expand(2, -1, -1)
+    rot, pos = forward_kinematics(heads, local)
+    ref = reference(TEMPLATE_HEADS, local.numpy())
+    np.testing.assert_allclose(rot.numpy(), ref[..., :3, :3], atol=1e-12)
+    np.testing.assert_allclose(pos.numpy(), ref[..., :3, 3], atol=1e-12)
+
+
+def test_stylised_scales_move_children_with_their_parents():
+    from splatrig.factory.proportions import stylise
+    from splatrig.skeleton import PARENTS, TEMPLATE_HEADS, TEMPLATE_TAILS
+
+    heads = torch.from_numpy(TEMPLATE_HEADS)[None].float()
+    tails = torch.from_numpy(TEMPLATE_TAILS)[None].float()
+    scale = torch.ones(1, 52, 3)
+    up_leg, leg = BONE_INDEX["LeftUpLeg"], BONE_INDEX["LeftLeg"]
+    scale[0, up_leg, 1] = 0.5  # thigh half as long
+    point = (heads[:, leg] + tails[:, leg]) / 2  # mid-shin, bound to the shin only
+    idx = torch.full((1, 1, 1), leg)
+    moved, h2, t2 = stylise(point[:, None], idx, torch.ones(1, 1, 1), heads, tails, scale)
+    thigh = heads[0, leg] - heads[0, up_leg]
+    shift = torch.tensor([0.0, 0.5 * thigh[1].item(), 0.0])  # the knee moves up by half the thigh
+    torch.testing.assert_close(h2[0, leg], heads[0, up_leg] + thigh * torch.tensor([1.0, 0.5, 1.0]))
+    torch.testing.assert_close(moved[0, 0], point[0] - shift)
+    torch.testing.assert_close(t2[0, up_leg] - h2[0, up_leg], (tails - heads)[0, up_leg] * scale[0, up_leg])
+    assert PARENTS[leg] == up_leg

@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ..skeleton import BONE_INDEX, BONE_NAMES, NUM_BONES, PARENTS, ancestors
+from ..skeleton import BONE_NAMES, NUM_BONES
+from .accessories import Accessories
 from .body import BodyModel, load_asset
 from .dualquat import (
-    align_rotation,
     apply_dual,
     blend_dual,
     blend_dual_sparse,
@@ -34,7 +34,9 @@ from .dualquat import (
     rotate,
 )
 from .export import DEFAULT_ASSET, PHENOTYPE_RANGE
+from .kinematics import forward_kinematics, t_pose_from_a_pose
 from .poses import sample_poses
+from .proportions import sample_style_scales, stylise
 
 #: Proxy categories, one garment slot each (at most one item per slot per character).
 SLOTS = ("clothes", "shoes", "hair", "hat", "socks")
@@ -45,8 +47,6 @@ PART_INDEX = {name: i for i, name in enumerate(PARTS)}
 WEIGHTS_PER_VERTEX = 8
 #: Bones whose points count as "near the hands" for hierarchical sampling.
 HAND_BONES = tuple(i for i, n in enumerate(BONE_NAMES) if "Hand" in n)
-#: The arm chain straightened along ±X for the T-pose rest (the fingers follow the hand).
-_T_CHAIN = ("Arm", "ForeArm", "Hand")
 
 
 @dataclass(frozen=True)
@@ -90,53 +90,6 @@ class Variety:
     hand_share: float = 0.0
 
 
-#: (bones, axes, low, high) groups of stylised scales; axes 3 = uniform.
-_STYLE_GROUPS = (
-    (("Head",), 3, 1.0, None),
-    (("Neck",), (1,), 0.8, 2.2),
-    (("UpLeg", "Leg"), (1,), 0.65, 1.35),
-    (("UpLeg", "Leg"), (0, 2), 0.8, 1.3),
-    (("Arm", "ForeArm"), (0,), 0.7, 1.4),
-    (("Arm", "ForeArm"), (1, 2), 0.8, 1.3),
-    (("Hips", "Spine", "Spine1", "Spine2"), (0, 2), 0.75, 1.45),
-    (("Spine", "Spine1", "Spine2"), (1,), 0.8, 1.25),
-    (("Hand",), 3, 0.8, 1.6),
-    (("Foot",), 3, 0.8, 1.4),
-)
-
-
-def _bones_named(suffixes: tuple[str, ...], side: str | None) -> list[int]:
-    """Bones named ``<side><suffix>`` (or ``<suffix>`` for centre ones), with hand/foot subtrees."""
-    out = []
-    for s in suffixes:
-        names = [s] if s in BONE_INDEX else [f"{side}{s}"]
-        for n in names:
-            b = BONE_INDEX[n]
-            out.append(b)
-            if s in ("Hand", "Foot"):
-                out += [i for i in range(NUM_BONES) if b in ancestors(i)]
-    return out
-
-
-def _cylinder(segments: int, rings: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Unit tube along +Z (z in 0..1, radius 1) with end caps: (V, 3) vertices, (F, 3) faces."""
-    a = torch.arange(segments) * (2 * math.pi / segments)
-    z = torch.linspace(0, 1, rings)
-    ring = torch.stack([torch.cos(a), torch.sin(a)], -1)
-    verts = torch.cat([torch.cat([ring, torch.full((segments, 1), float(zz))], -1) for zz in z])
-    verts = torch.cat([verts, torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]])])
-    faces = []
-    for r in range(rings - 1):
-        for s in range(segments):
-            i0, i1 = r * segments + s, r * segments + (s + 1) % segments
-            faces += [[i0, i1, i1 + segments], [i0, i1 + segments, i0 + segments]]
-    c0, c1 = len(verts) - 2, len(verts) - 1
-    last = (rings - 1) * segments
-    for s in range(segments):
-        faces += [[c0, (s + 1) % segments, s], [c1, last + s, last + (s + 1) % segments]]
-    return verts, torch.tensor(faces)
-
-
 class TorchGenerator:
     """Batched random characters with exact rig ground truth.
 
@@ -168,9 +121,7 @@ class TorchGenerator:
         self.skin_hand = hand[dominant[self.skin_faces[:, 0]]]
         self.slots = self._build_slots(t, labels)
         self.bank = t.get("pose_bank")
-        self.parents = PARENTS.tolist()
-        self.stick_verts, self.stick_faces = (x.to(dev) for x in _cylinder(8, 2))
-        self.tail_verts, self.tail_faces = (x.to(dev) for x in _cylinder(8, 6))
+        self.accessories = Accessories(dev)
         rot = []
         for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
             for signs in range(8):
@@ -246,84 +197,6 @@ class TorchGenerator:
         n = len(self.body.local_labels)
         on = torch.rand(b, n, generator=g, device=self.device) < min(1.0, v.local_changes / n)
         return on * (2 * torch.rand(b, n, generator=g, device=self.device) - 1)
-
-    def _t_pose(
-        self, heads: torch.Tensor, tails: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """A-pose bones -> (B, 52, 3, 3) world rotations A→T, T-pose heads and tails.
-
-        The arm, forearm and hand of each side are turned, in turn, by the smallest
-        rotation that points them along ±X; every other bone keeps its parent's rotation.
-        """
-        b = heads.shape[0]
-        eye = torch.eye(3, device=self.device).expand(b, 3, 3)
-        rot: list[torch.Tensor] = []
-        new_heads: list[torch.Tensor] = []
-        for i, name in enumerate(BONE_NAMES):
-            p = self.parents[i]
-            parent_rot = eye if p < 0 else rot[p]
-            if p < 0:
-                new_heads.append(heads[:, i])
-            else:
-                new_heads.append(new_heads[p] + (parent_rot @ (heads[:, i] - heads[:, p])[..., None])[..., 0])
-            side = name[:4] if name.startswith("Left") else name[:5]
-            if name.startswith(("Left", "Right")) and name[len(side) :] in _T_CHAIN:
-                d = (parent_rot @ (tails[:, i] - heads[:, i])[..., None])[..., 0]
-                d = d / d.norm(dim=-1, keepdim=True)
-                target = torch.zeros_like(d)
-                target[:, 0] = 1.0 if side == "Left" else -1.0
-                rot.append(align_rotation(d, target) @ parent_rot)
-            else:
-                rot.append(parent_rot)
-        r = torch.stack(rot, 1)
-        h = torch.stack(new_heads, 1)
-        t = h + (r @ (tails - heads)[..., None])[..., 0]
-        return r, h, t
-
-    def _style_scales(self, b: int, g: torch.Generator, v: Variety) -> torch.Tensor:
-        """(B, 52, 3) per-bone axis scales of the rest (ones for unstylised samples)."""
-        dev = self.device
-        scale = torch.ones(b, NUM_BONES, 3, device=dev)
-        styled = torch.rand(b, generator=g, device=dev) < v.stylised_share
-        asym = torch.rand(b, generator=g, device=dev) < v.asymmetric_share
-        for suffixes, axes, lo, hi in _STYLE_GROUPS:
-            hi = v.max_head_scale if hi is None else hi
-            on = styled & (torch.rand(b, generator=g, device=dev) < 0.5)
-            u = torch.rand(b, generator=g, device=dev)
-            u_right = torch.where(asym, torch.rand(b, generator=g, device=dev), u)
-            for side, uu in (("Left", u), ("Right", u_right)):
-                value = torch.where(on, lo + (hi - lo) * uu, torch.ones_like(uu))
-                cols = [0, 1, 2] if axes == 3 else list(axes)
-                for bone in set(_bones_named(suffixes, side)):
-                    for c in cols:
-                        scale[:, bone, c] = value
-        return scale
-
-    def _stylise(
-        self,
-        points: torch.Tensor,
-        widx: torch.Tensor,
-        wval: torch.Tensor,
-        heads: torch.Tensor,
-        tails: torch.Tensor,
-        scale: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Per-bone scaling about the heads, offsets to children scaled by the parent's scale.
-
-        Bone b maps x to ``h'_b + s_b ⊙ (x - h_b)`` with ``h'_b = h'_p + s_p ⊙ (h_b - h_p)``;
-        vertices blend these affine maps with their skin weights.
-        """
-        new = [heads[:, 0]]
-        for i in range(1, NUM_BONES):
-            p = self.parents[i]
-            new.append(new[p] + scale[:, p] * (heads[:, i] - heads[:, p]))
-        h2 = torch.stack(new, 1)
-        offset = h2 - scale * heads  # (B, 52, 3)
-        bsz, n, k = widx.shape
-        flat = widx.reshape(bsz, n * k, 1).expand(-1, -1, 3)
-        s = (torch.gather(scale, 1, flat).reshape(bsz, n, k, 3) * wval[..., None]).sum(2)
-        o = (torch.gather(offset, 1, flat).reshape(bsz, n, k, 3) * wval[..., None]).sum(2)
-        return s * points + o, h2, h2 + scale * (tails - heads)
 
     def _global(
         self, b: int, g: torch.Generator, v: Variety
@@ -442,22 +315,27 @@ class TorchGenerator:
         valid_t = torch.cat(valid, 1)
 
         # A-pose -> T-pose rest, then stylised proportions.
-        rot_at, heads, tails = self._t_pose(heads_a, tails_a)
+        rot_at, heads, tails = t_pose_from_a_pose(heads_a, tails_a)
         dq_at = rigid_to_dual(rot_at, heads - (rot_at @ heads_a[..., None])[..., 0])
         verts = apply_dual(blend_dual_sparse(widx_t, wval_t, dq_at), verts)
-        scale = self._style_scales(b, g, v)
-        verts, heads, tails = self._stylise(verts, widx_t, wval_t, heads, tails, scale)
+        scale = sample_style_scales(b, g, dev, v.stylised_share, v.asymmetric_share, v.max_head_scale)
+        verts, heads, tails = stylise(verts, widx_t, wval_t, heads, tails, scale)
         stylised = (scale != 1).any(-1).any(-1)
 
         # Accessories, rigid on a hand / the hips, built in the rest.
-        acc_v, acc_f, acc_w, acc_p = self._accessories(b, g, v, heads, tails, verts, valid_t)
-        for av, af, aw, ap in zip(acc_v, acc_f, acc_w, acc_p, strict=True):
-            faces.append(af + verts.shape[1])
-            face_part.append(torch.full(af.shape[:2], PART_INDEX[ap], device=dev))
-            verts = torch.cat([verts, av], 1)
-            widx_t = torch.cat([widx_t, aw[0]], 1)
-            wval_t = torch.cat([wval_t, aw[1]], 1)
-            valid_t = torch.cat([valid_t, aw[2]], 1)
+        back = torch.where(valid_t, verts[..., 2], torch.finfo(verts.dtype).max).amin(1)
+        for acc in self.accessories.build(g, heads, tails, back, v.stick_share, v.tail_share):
+            n_acc = acc.vertices.shape[1]
+            faces.append(acc.faces.expand(b, -1, -1) + verts.shape[1])
+            face_part.append(torch.full((b, acc.faces.shape[0]), PART_INDEX[acc.part], device=dev))
+            verts = torch.cat([verts, acc.vertices], 1)
+            rigid_index = torch.zeros(b, n_acc, WEIGHTS_PER_VERTEX, dtype=torch.long, device=dev)
+            rigid_index[..., 0] = acc.bone[:, None]
+            rigid_value = torch.zeros(b, n_acc, WEIGHTS_PER_VERTEX, device=dev)
+            rigid_value[..., 0] = 1.0
+            widx_t = torch.cat([widx_t, rigid_index], 1)
+            wval_t = torch.cat([wval_t, rigid_value], 1)
+            valid_t = torch.cat([valid_t, acc.present[:, None].expand(b, n_acc)], 1)
 
         # Ground the rest: lowest valid vertex at y = 0, hips head at x = z = 0.
         big = torch.finfo(verts.dtype).max
@@ -500,7 +378,7 @@ class TorchGenerator:
 
         # Pose (dual-quaternion skinning), then the global similarity.
         local, kind = sample_poses(b, g, dev, self.bank, v.pose_share)
-        world_rot, world_pos = self._forward_kinematics(heads, local)
+        world_rot, world_pos = forward_kinematics(heads, local)
         skin_t = world_pos - (world_rot @ heads[..., None])[..., 0]
         dq = rigid_to_dual(world_rot, skin_t)
         point_dq = blend_dual(weights, dq, weights.argmax(-1))
@@ -545,90 +423,3 @@ class TorchGenerator:
             "pose_kind": kind,
             "stylised": stylised,
         }
-
-    def _forward_kinematics(
-        self, heads: torch.Tensor, local: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Batched :func:`splatrig.skeleton.forward_kinematics`.
-
-        Returns (B, 52, 3, 3) world rotations and (B, 52, 3) posed heads.
-        """
-        rot: list[torch.Tensor] = []
-        pos: list[torch.Tensor] = []
-        for i in range(NUM_BONES):
-            p = self.parents[i]
-            if p < 0:
-                rot.append(local[:, i])
-                pos.append(heads[:, i])
-            else:
-                rot.append(rot[p] @ local[:, i])
-                pos.append(pos[p] + (rot[p] @ (heads[:, i] - heads[:, p])[..., None])[..., 0])
-        return torch.stack(rot, 1), torch.stack(pos, 1)
-
-    def _accessories(self, b, g, v, heads, tails, verts, valid):
-        """Stick in a hand and tail on the hips, per sample present or collapsed to a point.
-
-        Returns lists of (B, P, 3) vertices, (B, F, 3) faces (local indices), (index, value,
-        valid) weights, and part names.
-        """
-        dev = self.device
-        out_v, out_f, out_w, out_p = [], [], [], []
-        # Stick: along Z (front-back) under the palm of a random hand.
-        has = torch.rand(b, generator=g, device=dev) < v.stick_share
-        right = torch.rand(b, generator=g, device=dev) < 0.5
-        hand = torch.where(right, BONE_INDEX["RightHand"], BONE_INDEX["LeftHand"])
-        ar = torch.arange(b, device=dev)
-        knuckle = tails[ar, hand]
-        centre = heads[ar, hand] + 0.55 * (knuckle - heads[ar, hand])
-        length = 0.4 + 0.9 * torch.rand(b, generator=g, device=dev)
-        radius = 0.012 + 0.018 * torch.rand(b, generator=g, device=dev)
-        local = self.stick_verts.expand(b, -1, -1)
-        pts = (
-            torch.stack(
-                [
-                    radius[:, None] * local[..., 0],
-                    radius[:, None] * local[..., 1] - 0.035,
-                    length[:, None] * (local[..., 2] - 0.5),
-                ],
-                -1,
-            )
-            + centre[:, None]
-        )
-        pts = torch.where(has[:, None, None], pts, centre[:, None].expand_as(pts))
-        out_v.append(pts)
-        out_f.append(self.stick_faces.expand(b, -1, -1))
-        out_w.append(self._rigid_weights(hand, pts.shape[1], has))
-        out_p.append("stick")
-        # Tail: a tapered tube from the back of the pelvis, backwards and down.
-        has = torch.rand(b, generator=g, device=dev) < v.tail_share
-        hips = heads[:, BONE_INDEX["Hips"]]
-        back = torch.where(valid, verts[..., 2], torch.finfo(verts.dtype).max).amin(1)
-        start = torch.stack([hips[:, 0], hips[:, 1], back + 0.03], -1)
-        length = 0.3 + 0.6 * torch.rand(b, generator=g, device=dev)
-        r0 = 0.03 + 0.03 * torch.rand(b, generator=g, device=dev)
-        droop = 0.2 + 0.8 * torch.rand(b, generator=g, device=dev)
-        local = self.tail_verts.expand(b, -1, -1)
-        s = local[..., 2]
-        radius = r0[:, None] * (1 - 0.85 * s)
-        along = length[:, None] * s
-        # x is mirrored together with z so that the faces keep winding outwards.
-        pts = (
-            torch.stack(
-                [-radius * local[..., 0], radius * local[..., 1] - droop[:, None] * along * s, -along], -1
-            )
-            + start[:, None]
-        )
-        pts = torch.where(has[:, None, None], pts, hips[:, None].expand_as(pts))
-        out_v.append(pts)
-        out_f.append(self.tail_faces.expand(b, -1, -1))
-        out_w.append(self._rigid_weights(torch.full_like(hand, BONE_INDEX["Hips"]), pts.shape[1], has))
-        out_p.append("tail")
-        return out_v, out_f, out_w, out_p
-
-    def _rigid_weights(self, bone: torch.Tensor, n: int, present: torch.Tensor):
-        b = bone.shape[0]
-        idx = torch.zeros(b, n, WEIGHTS_PER_VERTEX, dtype=torch.long, device=self.device)
-        idx[..., 0] = bone[:, None]
-        val = torch.zeros(b, n, WEIGHTS_PER_VERTEX, device=self.device)
-        val[..., 0] = 1.0
-        return idx, val, present[:, None].expand(b, n)
