@@ -127,7 +127,8 @@ class BoneMap:
     Attributes:
         head_joint: (52,) joint index whose bind position is each bone's head, -1 if absent.
         fold: (J,) Mixamo bone receiving each joint's weights.
-        end_joint: (52,) joint marking a leaf bone's tail (an ``End``/``Top`` child), -1 if none.
+        end_joint: (52,) joint marking a leaf bone's tail (an unmapped child named End, Top, Tip,
+            Nub or ending in 4, as Mixamo's ``LeftHandIndex4``), -1 if none.
         scheme: what produced the map (``"mixamo"``, ``"vrm"``, ``"manual:<file>"``, ...).
     """
 
@@ -319,7 +320,10 @@ def map_bones(character: SkinnedCharacter, map_file: str | os.PathLike | None = 
         if any(head[c] >= 0 for c in _descendants(int(b))):
             continue
         for j in np.nonzero(character.joint_parents == head[b])[0]:
-            if re.search(r"(end|top)", character.joint_names[j], re.IGNORECASE) and j not in joint_bone:
+            if (
+                re.search(r"(end|top|tip|nub)|4$", character.joint_names[j], re.IGNORECASE)
+                and j not in joint_bone
+            ):
                 end[b] = j
     return BoneMap(head, fold, end, scheme)
 
