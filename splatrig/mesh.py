@@ -102,6 +102,8 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     path = Path(path)
     if not path.is_file():
         raise SplatrigError("no such file", path)
+    if path.suffix.lower() == ".ply":
+        read_header(path)  # refuses broken headers and impossible counts before trimesh allocates
     file_type = _GLTF_TYPES.get(path.suffix.lower())
     try:
         patched = _bind_placed_gltf(path) if file_type else None

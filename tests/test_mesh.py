@@ -125,3 +125,13 @@ def test_info_command_summarises_a_mesh(tmp_path: Path, capsys: pytest.CaptureFi
     info = json.loads(capsys.readouterr().out)
     assert info["kind"] == "mesh" and info["vertices"] == 4 and info["faces"] == 4
     assert info["extent"] == [2.0, 2.0, 2.0]
+
+
+def test_mesh_ply_with_impossible_counts_is_refused_before_reading(tmp_path: Path) -> None:
+    trimesh.Trimesh(TETRA_V, TETRA_F, process=False).export(tmp_path / "mesh.ply")
+    data = (
+        (tmp_path / "mesh.ply").read_bytes().replace(b"element vertex 4", b"element vertex 4000000000000", 1)
+    )
+    (tmp_path / "huge.ply").write_bytes(data)
+    with pytest.raises(SplatrigError, match="truncated"):
+        load_mesh(tmp_path / "huge.ply")
