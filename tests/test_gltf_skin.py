@@ -262,3 +262,34 @@ def test_real_character_bind_pose(path: Path) -> None:
         assert bm.present[BONE_INDEX[bone]], bone
     heads = c.bind_world[bm.head_joint[bm.present], :3, 3]
     assert heads[:, 1].max() <= c.vertices[:, 1].max() + 1e-6
+
+
+def test_eval_command_on_the_tiny_character(tmp_path: Path, capsys) -> None:
+    from splatrig.cli import main
+
+    folder = tmp_path / "chars"
+    folder.mkdir()
+    _build_glb(folder / "tiny.glb")
+    (folder / "broken.vrm").write_bytes(b"not a glb")
+    out = tmp_path / "report.md"
+    rc = main(
+        [
+            "eval",
+            "--characters",
+            str(folder),
+            "--out",
+            str(out),
+            "--methods",
+            "nearest,truth",
+            "--no-splats",
+            "--quiet",
+        ]
+    )
+    assert rc == 0
+    report = out.read_text()
+    assert "## tiny" in report and "Posed frames: bend@0.50s." in report
+    truth_rows = [line for line in report.splitlines() if line.startswith("| bind | truth |")]
+    assert truth_rows and truth_rows[0].split(" | ")[2:5] == ["0.00", "0.00", "0.00"]
+    assert "broken.vrm: skipped" in report
+    assert main(["eval", "--characters", str(tmp_path / "none"), "--out", str(out)]) == 2
+    assert "not a folder" in capsys.readouterr().err
