@@ -94,7 +94,7 @@ class Viewer:
             self._fast_weights = None if rig is None else tuple(w[self._fast_index] for w in self._weights)
         else:
             self._fast, self._fast_weights = character, self._weights
-        self._color_cache: dict[tuple[str, int], np.ndarray] = {}
+        self._color_cache: dict[tuple[str, int, bool], np.ndarray] = {}
         self._pose_cache: dict[tuple, object] = {}
         self._cond = threading.Condition()
         opacity = XRAY_OPACITY if rig is not None and character.kind == "splats" else 1.0
@@ -324,8 +324,9 @@ class Viewer:
             return frame_pose(self.frames, min(state.frame, len(self.frames) - 1))
         return input_pose(self.rig)
 
-    def _colors(self, state: ViewState) -> np.ndarray:
-        key = (state.coloring, state.bone if state.coloring == WEIGHT else -1)
+    def _colors(self, state: ViewState, full: bool) -> np.ndarray:
+        """(n, 3) colours of the full or the playback set (the last two asked for are kept)."""
+        key = (state.coloring, state.bone if state.coloring == WEIGHT else -1, full)
         if key not in self._color_cache:
             if state.coloring == WEIGHT and self.rig is not None:
                 c = colorings.heat(colorings.bone_weight(*self._weights, state.bone))
@@ -333,7 +334,9 @@ class Viewer:
                 c = colorings.dominant_colors(*self._weights)
             else:
                 c = self.character.colors
-            self._color_cache = {key: c}
+            if not full and len(self._fast_index) < len(c):
+                c = c[self._fast_index]
+            self._color_cache = {k: v for k, v in self._color_cache.items() if k[2] != full} | {key: c}
         return self._color_cache[key]
 
     def _posed(self, pose: Pose, full: bool):
@@ -350,17 +353,16 @@ class Viewer:
         import trimesh
 
         pose = self._pose(state)
-        rgb = self._colors(state)
+        rgb = self._colors(state, full)
         posed = self._posed(pose, full)
         if isinstance(self.character, SplatCharacter):
-            index = slice(None) if full else self._fast_index
             b, alpha = posed, posed.opacities * np.float32(state.opacity)
             if self._splats is None:
                 self._splats = self.server.scene.add_gaussian_splats(
-                    "/character", b.centers, b.covariances, rgb[index], alpha
+                    "/character", b.centers, b.covariances, rgb, alpha
                 )
             else:
-                self._splats.set_gaussians(b.centers, b.covariances, rgb[index], alpha)
+                self._splats.set_gaussians(b.centers, b.covariances, rgb, alpha)
         else:
             vc = np.concatenate([(rgb * 255).astype(np.uint8), np.full((len(rgb), 1), 255, np.uint8)], 1)
             mesh = trimesh.Trimesh(posed, self.character.faces, vertex_colors=vc, process=False)

@@ -36,6 +36,8 @@ def splat_buffers(g: Gaussians) -> SplatBuffers:
 
 def displayed(b: SplatBuffers, m: np.ndarray) -> SplatBuffers:
     """``b`` under the affine map ``m`` (4, 4): centres ``A c + t``, covariances ``A Σ Aᵀ``."""
+    if np.array_equal(m, np.eye(4)):
+        return b
     a = m[:3, :3].astype(np.float32)
     return SplatBuffers(transform_points(m, b.centers), a @ b.covariances @ a.T, b.opacities)
 
