@@ -38,7 +38,7 @@ COLUMNS = (
     ("deform_mean", "deform %", "{:.2f}"),
     ("deform_p95", "deform p95 %", "{:.2f}"),
     ("pose_to_rest", "pose→rest %", "{:.2f}"),
-    ("seconds", "s", "{:.1f}"),
+    ("seconds", "method s", "{:.1f}"),
 )
 
 
@@ -151,7 +151,8 @@ def evaluate(
                 res = Result(path.stem, case.name, case.kind, method)
                 try:
                     pred = RUNNERS[method](case)
-                    res.scores = score(case, pred) | {"seconds": time.perf_counter() - start}
+                    seconds = time.perf_counter() - start
+                    res.scores = score(case, pred) | {"seconds": seconds}
                 except BaselineUnavailable as e:
                     res.note = str(e)
                 results.append(res)
