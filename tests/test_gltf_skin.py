@@ -199,6 +199,8 @@ def test_vrm_humanoid_maps(tmp_path: Path, extension: dict, scheme: str) -> None
         ("mixamo", "mixamorig:LeftForeArm", "LeftForeArm"),
         ("mixamo", "Armature_Zombie:Hips", "Hips"),
         ("mixamo", "mixamorig:HeadTop_End", None),
+        ("mixamo", "mixamorig_RightHandPinky2", "RightHandPinky2"),
+        ("mixamo", "LeftUpLeg", "LeftUpLeg"),
         ("unreal", "upperarm_l", "LeftArm"),
         ("unreal", "thumb_01_r", "RightHandThumb1"),
         ("unreal", "spine_03", "Spine2"),

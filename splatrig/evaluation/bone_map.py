@@ -2,7 +2,8 @@
 
 Schemes recognised automatically (see ``shared/docs/FORMATS.md``):
 
-* **Mixamo** with any prefix (``mixamorig:Hips``, ``Armature_Zombie:LeftArm``) or none;
+* **Mixamo** with any prefix (``mixamorig:Hips``, ``Armature_Zombie:LeftArm``,
+  ``mixamorig_Spine``) or none;
 * **Unreal** (``pelvis, spine_01, clavicle_l, upperarm_l, thigh_l, calf_l, ball_l``;
   ``.`` or ``_`` before the side letter);
 * **Rigify** and metarig-like names (``DEF-upper_arm.L``, ``f_index.01.L``,
@@ -191,7 +192,9 @@ def match_names(names: list[str], scheme: str) -> list[tuple[str | None, int]]:
         if priority >= 0:
             for candidate in (name, re.sub(r"_\d+$", "", name)):
                 if scheme == "mixamo":
-                    bone = candidate if candidate in BONE_INDEX else None
+                    # Also "mixamorig_LeftArm": importers that turn ':' into '_'.
+                    tails = [candidate] + [candidate[m.end() :] for m in re.finditer("_", candidate)]
+                    bone = next((t for t in tails if t in BONE_INDEX), None)
                 else:
                     bone = _lookup(candidate, _UNREAL if scheme == "unreal" else _RIGIFY)
                 if bone:
