@@ -213,6 +213,31 @@ def test_rest_pose_puts_the_splats_back_on_the_template():
         v.close()
 
 
+def test_mesh_characters_pose_and_colour_by_weight():
+    from splatrig.viewer.app import Viewer
+    from splatrig.viewer.character import MeshCharacter
+    from splatrig.viewer.poses import REST
+
+    g, rig, own = stick_character(per_bone=12)
+    faces = np.stack([np.arange(len(g) - 2), np.arange(1, len(g) - 1), np.arange(2, len(g))], 1)
+    mesh = MeshCharacter(g.means, faces)
+    rest = transform_points(np.linalg.inv(a_pose_transforms())[own], g.means)
+    exact = ~np.isin(own, [BONE_INDEX["LeftArm"], BONE_INDEX["RightArm"]])
+    posed = mesh.posed(rest_pose(rig), (rig.weight_indices, rig.weight_values))
+    np.testing.assert_allclose(posed[exact], rest[exact], atol=1e-5)
+    v = Viewer(mesh, rig, port=_free_port())
+    try:
+        v.set_pose(REST)
+        v.select_bone("Head")
+        assert v.wait_drawn(20)
+        rgb = v._colors(v.state, True)
+        assert (rgb[own == BONE_INDEX["Head"], 0] > 0.8).all() and (
+            rgb[own == BONE_INDEX["LeftFoot"], 2] > 0.5
+        ).all()
+    finally:
+        v.close()
+
+
 def test_playing_sends_the_thinned_set_and_pausing_the_full_one():
     from splatrig.viewer.app import Viewer
 
