@@ -119,7 +119,8 @@ def character_cases(path: Path, animations: int, frames: int, splats: bool) -> t
         s = splat_case(truth)
         if s is None:
             notes.append(
-                f"{truth.name}: splats case skipped (splatrig.factory.splats splatify/mesh_to_splats unavailable or failed)"
+                f"{truth.name}: splats case skipped "
+                "(splatrig.factory.splats splatify/mesh_to_splats unavailable or failed)"
             )
         else:
             cases.append(s)
