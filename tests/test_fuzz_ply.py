@@ -1,6 +1,7 @@
 """Property-based fuzzing of the PLY readers: every damaged file either loads or raises
 :class:`SplatrigError` naming the file; never another exception, a hang or a huge
-allocation. Examples are capped so the whole module runs in a few seconds."""
+allocation. Examples are capped so the whole module runs in a few seconds. Last, random valid
+layouts (property order, types, extras, formats) must round-trip bit-identically."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from splatrig import Gaussians, Mesh, SplatrigError, load_input, load_ply
+from splatrig import Gaussians, Mesh, SplatrigError, load_input, load_ply, save_ply
 
 FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 ROWS = 6
@@ -149,3 +150,51 @@ def test_huge_declared_count_fails_before_allocating(count: int) -> None:
     damaged = re.sub(rb"element vertex \d+", b"element vertex %d" % count, BASES["little", 3], count=1)
     out = _load(damaged)  # an allocation of count * 200 bytes would raise MemoryError instead
     assert isinstance(out, SplatrigError) and "truncated" in str(out)
+
+
+PLY_TYPES = ("i1", "u1", "i2", "u2", "i4", "u4", "f4", "f8")
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(0, 3),
+    st.booleans(),
+    st.booleans(),
+    st.sampled_from(["f4", "f8"]),
+    st.lists(
+        st.tuples(st.sampled_from(["binding", "label", "w", "confidence"]), st.sampled_from(PLY_TYPES)),
+        max_size=3,
+        unique_by=lambda e: e[0],
+    ),
+    st.sampled_from(["little", "big", "ascii"]),
+    st.integers(1, 12),
+    st.randoms(use_true_random=False),
+)
+def test_any_layout_round_trips_bit_identically(
+    degree, normals, scale_2, float_type, extras, fmt, n, rnd
+) -> None:
+    k = 3 * ((degree + 1) ** 2 - 1)
+    names = ["x", "y", "z", *(["nx", "ny", "nz"] if normals else []), "f_dc_0", "f_dc_1", "f_dc_2"]
+    names += [f"f_rest_{i}" for i in range(k)] + ["opacity", "scale_0", "scale_1"]
+    names += (["scale_2"] if scale_2 else []) + ["rot_0", "rot_1", "rot_2", "rot_3"]
+    fields = [(name, float_type) for name in names] + extras
+    rnd.shuffle(fields)
+    table = np.empty(n, dtype=fields)
+    rng = np.random.default_rng(rnd.getrandbits(32))
+    for name, code in fields:
+        if np.dtype(code).kind == "f":
+            table[name] = rng.normal(size=n) * 10.0 ** rng.integers(-6, 6, size=n)
+        else:
+            info = np.iinfo(code)
+            table[name] = rng.integers(info.min, info.max, size=n, endpoint=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, out = Path(tmp) / "in.ply", Path(tmp) / "out.ply"
+        element = plyfile.PlyElement.describe(table, "vertex")
+        plyfile.PlyData([element], text=fmt == "ascii", byte_order=">" if fmt == "big" else "<").write(
+            str(src)
+        )
+        save_ply(load_ply(src), out)
+        back = plyfile.PlyData.read(str(out))["vertex"].data
+    assert [(name, back.dtype[name].str[1:]) for name in back.dtype.names] == [(n_, c) for n_, c in fields]
+    for name in table.dtype.names:
+        assert np.ascontiguousarray(back[name]).tobytes() == np.ascontiguousarray(table[name]).tobytes(), name
