@@ -355,6 +355,13 @@ def _main_child(bone: int) -> int | None:
     return kids[0] if kids else None
 
 
+def nearest_present(bone: int, present: np.ndarray) -> int:
+    """``bone`` itself if present, else its nearest present ancestor (Hips counts as present)."""
+    while bone > 0 and not present[bone]:
+        bone = PARENTS[bone]
+    return max(int(bone), 0)
+
+
 def fold_missing(weights: np.ndarray, present: np.ndarray) -> np.ndarray:
     """(N, 52) weights with every absent bone's weight moved to its nearest present ancestor.
 
@@ -365,10 +372,7 @@ def fold_missing(weights: np.ndarray, present: np.ndarray) -> np.ndarray:
     for b in range(NUM_BONES - 1, 0, -1):  # children before parents (parents precede children)
         if present[b]:
             continue
-        p = PARENTS[b]
-        while p > 0 and not present[p]:
-            p = PARENTS[p]
-        out[:, max(p, 0)] += out[:, b]
+        out[:, nearest_present(int(PARENTS[b]), present)] += out[:, b]
         out[:, b] = 0.0
     return out
 
@@ -411,9 +415,7 @@ def _leaf_tail(bone: int, heads: np.ndarray, present: np.ndarray, dominated: np.
     capped at the parent bone's length (a held axe or a long sleeve must not stretch a
     hand), except for the head, whose hair is part of it.
     """
-    p = PARENTS[bone]
-    while p >= 0 and not present[p]:
-        p = PARENTS[p]
+    p = nearest_present(int(PARENTS[bone]), present) if bone > 0 else -1
     along = heads[bone] - heads[p] if p >= 0 else np.array([0.0, 1.0, 0.0])
     parent_length = float(np.linalg.norm(along))
     name = BONE_NAMES[bone]

@@ -22,10 +22,10 @@ import numpy as np
 
 from ..quaternion import from_axis_angle, to_matrix
 from ..skeleton import BONE_INDEX, BONE_NAMES, NUM_BONES, PARENTS
-from .bone_map import BoneMap, bind_skeleton, ground_truth_weights, map_bones
+from .bone_map import BoneMap, bind_skeleton, ground_truth_weights, map_bones, nearest_present
 from .gltf_skin import SkinnedCharacter
 from .metrics import local_shape_diameter
-from .skinning import lbs
+from .skinning import lbs, transform_points
 
 #: Bones straightened along ±X to bring a bind pose to the T-pose, parents first.
 STRAIGHTENED = tuple(f"{s}{b}" for s in ("Left", "Right") for b in ("Arm", "ForeArm", "Hand"))
@@ -69,10 +69,6 @@ class Case:
         return self.name.split("/", 1)[1].split(":", 1)[0]
 
 
-def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", m[..., :3, :3], p) + m[..., :3, 3]
-
-
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(3, 3) the smallest rotation taking direction ``a`` to direction ``b``."""
     a = a / np.linalg.norm(a)
@@ -94,12 +90,6 @@ def _about(point: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     return m
 
 
-def _nearest_present(bone: int, present: np.ndarray) -> int:
-    while bone > 0 and not present[bone]:
-        bone = PARENTS[bone]
-    return max(bone, 0)
-
-
 def fill_absent(heads: np.ndarray, present: np.ndarray) -> np.ndarray:
     """(52, 3) ``heads`` with each absent bone at its nearest present ancestor's head.
 
@@ -109,7 +99,7 @@ def fill_absent(heads: np.ndarray, present: np.ndarray) -> np.ndarray:
     out = np.array(heads, dtype=np.float64, copy=True)
     for b in range(NUM_BONES):
         if not present[b]:
-            out[b] = out[_nearest_present(b, present)]
+            out[b] = out[nearest_present(b, present)]
     return out
 
 
@@ -144,7 +134,9 @@ def t_pose_transforms(heads: np.ndarray, tails: np.ndarray, present: np.ndarray)
             direction = parent[:3, :3] @ (tails[b] - heads[b])
             if np.linalg.norm(direction) > 0:
                 target = np.array([1.0 if BONE_NAMES[b].startswith("Left") else -1.0, 0.0, 0.0])
-                out[b] = _about(_apply(parent, heads[b]), _rotation_between(direction, target)) @ parent
+                out[b] = (
+                    _about(transform_points(parent, heads[b]), _rotation_between(direction, target)) @ parent
+                )
     return out
 
 
@@ -171,7 +163,7 @@ def character_truth(character: SkinnedCharacter, bone_map: BoneMap | None = None
     heads, tails = bind_skeleton(character, bone_map, weights)
     present = bone_map.present
     canon = canonical_from_bind(heads, present)
-    t = t_pose_transforms(_apply(canon, heads), _apply(canon, tails), present)
+    t = t_pose_transforms(transform_points(canon, heads), transform_points(canon, tails), present)
     return CharacterTruth(character, bone_map, weights, heads, tails, t @ canon)
 
 
@@ -179,7 +171,7 @@ def _bone_joint_transforms(truth: CharacterTruth, joint_maps: np.ndarray) -> np.
     """(52, 4, 4) per Mixamo bone, the (J, 4, 4) map of its head joint (absent: nearest parent's)."""
     present = truth.bone_map.present
     return np.stack(
-        [joint_maps[truth.bone_map.head_joint[_nearest_present(b, present)]] for b in range(NUM_BONES)]
+        [joint_maps[truth.bone_map.head_joint[nearest_present(b, present)]] for b in range(NUM_BONES)]
     )
 
 
@@ -196,10 +188,10 @@ def make_case(
 ) -> Case:
     """Assemble a :class:`Case` from posed points and the bind→input maps (52, 4, 4)."""
     present = truth.bone_map.present
-    heads = np.where(present[:, None], _apply(bind_to_input, truth.heads), np.nan)
-    tails = np.where(present[:, None], _apply(bind_to_input, truth.tails), np.nan)
+    heads = np.where(present[:, None], transform_points(bind_to_input, truth.heads), np.nan)
+    tails = np.where(present[:, None], transform_points(bind_to_input, truth.tails), np.nan)
     pose_to_rest = truth.bind_to_rest @ np.linalg.inv(bind_to_input)
-    rest_heads = fill_absent(_apply(truth.bind_to_rest, truth.heads), present)
+    rest_heads = fill_absent(transform_points(truth.bind_to_rest, truth.heads), present)
     verts, tris = tolerance_mesh if tolerance_mesh is not None else (points, faces)
     axes = tails - heads
     short = ~(np.linalg.norm(axes, axis=1) > 1e-9 * truth.character.height)

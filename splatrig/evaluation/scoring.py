@@ -30,7 +30,7 @@ from .metrics import (
     vertex_error,
     weight_error,
 )
-from .skinning import animate_rest, fixed_motion, lbs
+from .skinning import animate_rest, fixed_motion, lbs, transform_points
 
 #: Sample spacing of CD-B2B, as a share of the character's height.
 B2B_SPACING = 0.002
@@ -63,10 +63,6 @@ class Prediction:
         heads = fill_absent(case.heads, case.present)
         tails = fill_absent(case.tails, case.present)
         return cls(heads, tails, case.pose_to_rest, weights, skeleton_given=skeleton_given)
-
-
-def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", m[..., :3, :3], p) + m[..., :3, 3]
 
 
 def skeleton_scores(case: Case, pred: Prediction) -> dict[str, float]:
@@ -103,7 +99,7 @@ def motion_scores(case: Case, pred: Prediction) -> dict[str, float]:
     """Pose-to-rest error and deformation error (mean, p95) under the fixed motion, percent."""
     h = case.height
     rest = lbs(pred.weights, pred.pose_to_rest, case.points)
-    rest_heads = _apply(pred.pose_to_rest, pred.heads)
+    rest_heads = transform_points(pred.pose_to_rest, pred.heads)
     rotations = fixed_motion(case.present)
     moved = animate_rest(rest, pred.weights, rest_heads, rotations) - rest.mean(0)
     truth = animate_rest(case.rest_points, case.weights, case.rest_heads, rotations) - case.rest_points.mean(

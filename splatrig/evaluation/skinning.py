@@ -16,6 +16,11 @@ from ..skeleton import BONE_INDEX, NUM_BONES, forward_kinematics, skinning_trans
 _CHUNK = 4096
 
 
+def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Apply (..., 4, 4) transforms to (..., 3) points (broadcasting)."""
+    return np.einsum("...ij,...j->...i", m[..., :3, :3], p) + m[..., :3, 3]
+
+
 def lbs(weights: np.ndarray, transforms: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Skin ``points`` (N, 3) with ``weights`` (N, 52) by ``transforms`` (52, 4, 4) or (F, 52, 4, 4).
 
