@@ -93,6 +93,10 @@ def main() -> None:
         body.tofile(raw)
         t_load = _best(lambda: load_ply(ply), args.repeats)
         t_fromfile = _best(lambda: np.fromfile(raw, dtype=np.float32), args.repeats)
+        again = Path(tmp) / "again.ply"
+        save_ply(load_ply(ply), again)
+        identical = again.read_bytes() == ply.read_bytes()
+        again.unlink()
         clear()
         os.sync()
         sequence: dict[str, float] = {}
@@ -119,6 +123,7 @@ def main() -> None:
             f" | {theirs} {ref[0] * 1e3:6.1f} ms ({ref[1] * 1e3:6.1f}) {megabytes / ref[0]:5.0f} MB/s"
             f" | ratio {ours[0] / ref[0]:.2f} (CPU {ours[1] / ref[1]:.2f})"
         )
+    print(f"round trip load_ply -> save_ply byte-identical: {identical}")
     if args.frames:
         total = megabytes * args.frames
         ours, ref = sequence["save_ply"], sequence["tofile"]
