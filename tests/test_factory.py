@@ -189,7 +189,7 @@ def test_torch_body_matches_anny(gen):
     from splatrig.factory.export import anny_to_canonical
 
     model = anny.Anny(rig="mixamo", topology="makehuman", local_changes="all", extrapolate_phenotypes=True)
-    pheno = {"gender": 0.2, "age": 0.35, "muscle": 1.1, "weight": -0.2, "height": 0.8, "proportions": 0.4}
+    pheno = {"gender": 0.2, "age": 0.35, "muscle": 1.1, "weight": -0.05, "height": 0.8, "proportions": 0.4}
     local = {"measure-upperarm-length-incr": 0.7, "hip-scale-horiz-incr": -0.5}
     out = model(phenotype_kwargs=pheno, local_changes_kwargs=local)
     ref = anny_to_canonical(out["rest_vertices"][0].double()).float()

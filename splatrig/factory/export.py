@@ -53,13 +53,14 @@ from .pose_bank import build_pose_bank
 FORMAT_VERSION = "1"
 #: Default location of the asset (an ignored folder of the repository).
 DEFAULT_ASSET = Path(__file__).resolve().parents[2] / "runs" / "factory_asset.safetensors"
-#: Phenotype box the PCA truncation is fitted on (and the generator samples from).
+#: Phenotype box the PCA truncation is fitted on (and the generator samples from). Beyond it
+#: bodies degenerate (e.g. low weight + low muscle + low height is skeletal; height 1.3 is 2.8 m).
 PHENOTYPE_RANGE = {
     "gender": (0.0, 1.0),
     "age": (0.0, 1.0),
-    "muscle": (-0.3, 1.3),
-    "weight": (-0.3, 1.3),
-    "height": (-0.3, 1.3),
+    "muscle": (-0.1, 1.2),
+    "weight": (-0.1, 1.3),
+    "height": (-0.1, 1.15),
     "proportions": (-0.3, 1.3),
 }
 #: Local changes that only move facial detail (no effect on rigging): left out.

@@ -59,7 +59,8 @@ class Variety:
         stylised_share: probability of stylised proportions; ``max_head_scale`` bounds
             the head scale; ``asymmetric_share`` of the stylised ones scale sides apart.
         pose_share: relative shares of T, A, random joint-limited and bank poses.
-        extrapolate_share: probability that muscle/weight/height/proportions leave 0..1.
+        extrapolate_share: probability (each) that muscle, weight, height, proportions
+            are drawn from the wider box ``PHENOTYPE_RANGE`` instead of 0..1.
         child_share: probability of a child (age 0..0.5, big-head proportions).
         local_changes: mean number of random anny local changes per body (values ±1).
         upright_share / axis_share: global rotation about +Y only / an axis-aligned
@@ -186,11 +187,11 @@ class TorchGenerator:
         age = labels.index("age")
         child = torch.rand(b, generator=g, device=dev) < v.child_share
         out[:, age] = torch.where(child, 0.5 * u[:, age], 0.5 + 0.5 * u[:, age])
-        wide = torch.rand(b, 1, generator=g, device=dev) < v.extrapolate_share
         for name in ("muscle", "weight", "height", "proportions"):
             i = labels.index(name)
             lo, hi = PHENOTYPE_RANGE[name]
-            out[:, i] = torch.where(wide[:, 0], lo + (hi - lo) * u[:, i], u[:, i])
+            wide = torch.rand(b, generator=g, device=dev) < v.extrapolate_share
+            out[:, i] = torch.where(wide, lo + (hi - lo) * u[:, i], u[:, i])
         return out
 
     def _local_changes(self, b: int, g: torch.Generator, v: Variety) -> torch.Tensor:
