@@ -127,15 +127,28 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     return Mesh(vertices, faces, normals, uv, mesh, os.fspath(path))
 
 
+def _vertex_names(path: str | os.PathLike) -> tuple[set[str], bool]:
+    """Vertex property names of a PLY, and whether it has a ``chunk`` element."""
+    header = read_header(path)
+    vertex = header.element("vertex")
+    return {p.name for p in vertex.properties} if vertex else set(), header.element("chunk") is not None
+
+
 def is_splat_ply(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is a PLY whose vertices carry 3DGS properties (see
+    """Whether ``path`` is a PLY whose vertices carry INRIA 3DGS properties (see
     :data:`SPLAT_PROPERTIES`). A broken PLY header raises :class:`SplatrigError`."""
-    if Path(path).suffix.lower() != ".ply":
-        return False
-    vertex = read_header(path).element("vertex")
-    return vertex is not None and any(p.name in SPLAT_PROPERTIES for p in vertex.properties)
+    return Path(path).suffix.lower() == ".ply" and bool(_vertex_names(path)[0] & set(SPLAT_PROPERTIES))
 
 
 def load_input(path: str | os.PathLike) -> Gaussians | Mesh:
-    """Splats for a 3DGS PLY, else a :class:`Mesh` (OBJ, GLB, glTF, VRM, mesh PLY, ...)."""
-    return load_ply(path) if is_splat_ply(path) else load_mesh(path)
+    """Splats for a 3DGS PLY or a SuperSplat compressed PLY (decoded), else a
+    :class:`Mesh` (OBJ, GLB, glTF, VRM, mesh PLY, ...)."""
+    if Path(path).suffix.lower() == ".ply":
+        names, chunked = _vertex_names(path)
+        if chunked and "packed_position" in names:
+            from .export.compressed_ply import decode, read_compressed_ply
+
+            return decode(read_compressed_ply(path))
+        if names & set(SPLAT_PROPERTIES):
+            return load_ply(path)
+    return load_mesh(path)

@@ -135,3 +135,14 @@ def test_mesh_ply_with_impossible_counts_is_refused_before_reading(tmp_path: Pat
     (tmp_path / "huge.ply").write_bytes(data)
     with pytest.raises(SplatrigError, match="truncated"):
         load_mesh(tmp_path / "huge.ply")
+
+
+def test_compressed_splat_ply_is_decoded(tmp_path: Path) -> None:
+    from splatrig.export.compressed_ply import write_compressed_ply
+
+    means = np.random.default_rng(4).uniform(-1, 1, size=(600, 3)).astype(np.float32)
+    write_compressed_ply(tmp_path / "c.ply", Gaussians.from_arrays(means))
+    splats = load_input(tmp_path / "c.ply")
+    assert isinstance(splats, Gaussians) and len(splats) == 600
+    # Written in Morton order: compare sorted coordinates, within 10-bit quantisation of a chunk box.
+    assert np.abs(np.sort(splats.means, axis=0) - np.sort(means, axis=0)).max() < 2.0 / 1023

@@ -90,6 +90,8 @@ def describe(path: str | Path) -> dict[str, object]:
     else:
         loaded = load_input(path)
         summary = describe_mesh(loaded) if isinstance(loaded, Mesh) else describe_splats(loaded)
+        if not isinstance(loaded, Mesh) and loaded._ply is None:  # only decoded compressed PLYs
+            summary["kind"] = "3DGS splats (SuperSplat compressed PLY, decoded)"
     return {"file": str(path), **summary}
 
 
