@@ -12,6 +12,9 @@ Ground truth of a case, all Mixamo-52 (see :mod:`.bone_map`):
   ForeArm, Hand) are rotated about their heads to lie along ±X — so A-pose
   characters get the rotations that bring their arms horizontal;
 * the rest-pose (T-pose) points and rest heads that the metrics compare against.
+
+Case kinds: ``bind``, ``posed`` (mesh) and ``splats``, ``posed_splats`` (the same
+poses as factory splats).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ class Case:
     """One input with its ground truth. N points; shapes (52, ...) are Mixamo-52.
 
     Attributes:
-        name: ``"<character>/<kind>[:<detail>]"``; ``kind`` is bind, posed or splats.
+        name: ``"<character>/<kind>[:<detail>]"``; ``kind`` is bind, posed, splats or posed_splats.
         points: (N, 3) input points (mesh vertices or splat centres), input frame.
         faces: (F, 3) triangles for mesh inputs, None for splats.
         gaussians: the splats for splat inputs, else None.
@@ -237,31 +240,41 @@ def animation_frames(character: SkinnedCharacter, animations: int, frames: int) 
     return out
 
 
-def posed_case(truth: CharacterTruth, animation: int, time: float) -> Case:
-    """The character posed by its own animation at ``time`` (the file's LBS skin)."""
+def _pose(truth: CharacterTruth, animation: int, time: float) -> tuple[str, np.ndarray, np.ndarray]:
+    """(label, posed vertices (V, 3), bind→posed maps (52, 4, 4)) of one animation frame."""
     c = truth.character
     anim = c.animations[animation]
     joint_world = c.joint_world(c.node_pose(anim, time))
-    points = c.skin(joint_world)
-    bind_to_input = _bone_joint_transforms(truth, c.bind_transforms(joint_world))
-    return make_case(
-        truth,
-        f"{truth.name}/posed:{anim.name}@{time:.2f}s",
-        points,
-        c.faces,
-        truth.weights,
-        c.vertices,
-        bind_to_input,
+    return (
+        f"{anim.name}@{time:.2f}s",
+        c.skin(joint_world),
+        _bone_joint_transforms(truth, c.bind_transforms(joint_world)),
     )
 
 
-def splat_case(truth: CharacterTruth, num_splats: int = 20000, seed: int = 0) -> Case | None:
-    """The bind pose as capture-like splats from the factory (``splatify`` + ``mesh_to_splats``).
+def posed_case(truth: CharacterTruth, animation: int, time: float) -> Case:
+    """The character posed by its own animation at ``time`` (the file's LBS skin)."""
+    c = truth.character
+    label, points, bind_to_input = _pose(truth, animation, time)
+    return make_case(
+        truth, f"{truth.name}/posed:{label}", points, c.faces, truth.weights, c.vertices, bind_to_input
+    )
 
-    The mesh is sampled (2× oversampled, as the factory expects) with ground-truth
-    weights interpolated barycentrically; the factory keeps the labels of the splats it
-    keeps (uneven density, interior splats). Floaters are left out: they have no ground
-    truth. Returns None when the factory's splat module is not available.
+
+def splat_case(
+    truth: CharacterTruth,
+    animation: int | None = None,
+    time: float = 0.0,
+    num_splats: int = 20000,
+    seed: int = 0,
+) -> Case | None:
+    """The bind pose (or an animation frame) as capture-like splats from the factory.
+
+    The mesh is sampled (2× oversampled, as the factory's ``splatify`` expects); each
+    sample takes the barycentric ground-truth weights and bind position of its spot,
+    which the factory carries through for the splats it keeps (uneven density,
+    interior splats); ``mesh_to_splats`` packs them. Floaters are left out: they have
+    no ground truth. Returns None when the factory's splat module is not available.
     """
     try:
         import torch
@@ -272,11 +285,16 @@ def splat_case(truth: CharacterTruth, num_splats: int = 20000, seed: int = 0) ->
     import trimesh
 
     c = truth.character
-    mesh = trimesh.Trimesh(c.vertices, c.faces, process=False)
-    pts, tri = trimesh.sample.sample_surface(mesh, 2 * num_splats, seed=seed)
-    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[tri], pts)
-    weights = np.einsum("nk,nkb->nb", bary, truth.weights[c.faces[tri]])
-    normals = mesh.face_normals[tri]
+    identity = np.tile(np.eye(4), (NUM_BONES, 1, 1))
+    label, posed, bind_to_input = (
+        ("", c.vertices, identity) if animation is None else _pose(truth, animation, time)
+    )
+    bind_mesh = trimesh.Trimesh(c.vertices, c.faces, process=False)
+    posed_mesh = trimesh.Trimesh(posed, c.faces, process=False)
+    _, tri, bary = trimesh.sample.sample_surface(
+        posed_mesh, 2 * num_splats, seed=seed, return_barycentric=True
+    )
+    corner = c.faces[tri]
 
     def batch(a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a, dtype=np.float32))[None]
@@ -285,14 +303,14 @@ def splat_case(truth: CharacterTruth, num_splats: int = 20000, seed: int = 0) ->
     dq[:, 0] = 1.0
     sample = {k: torch.zeros(1) for k in getattr(factory_splats, "_PER_CHARACTER", ())}
     sample |= {
-        "points": batch(pts),
-        "normals": batch(normals),
-        "weights": batch(weights),
-        "rest_points": batch(pts),
-        "rest_normals": batch(normals),
-        "part": torch.zeros((1, len(pts)), dtype=torch.long),
+        "points": batch(np.einsum("nk,nkd->nd", bary, posed[corner])),
+        "normals": batch(posed_mesh.face_normals[tri]),
+        "weights": batch(np.einsum("nk,nkb->nb", bary, truth.weights[corner])),
+        "rest_points": batch(np.einsum("nk,nkd->nd", bary, c.vertices[corner])),
+        "rest_normals": batch(bind_mesh.face_normals[tri]),
+        "part": torch.zeros((1, len(tri)), dtype=torch.long),
         "input_scale": torch.ones(1),
-        "surface_area": torch.tensor([float(mesh.area)]),
+        "surface_area": torch.tensor([float(bind_mesh.area)]),
         "canonical_from_input": batch(np.eye(4)),
         "pose_to_rest_dq": batch(dq),
     }
@@ -301,18 +319,17 @@ def splat_case(truth: CharacterTruth, num_splats: int = 20000, seed: int = 0) ->
         gaussians = factory_splats.mesh_to_splats(out)
     except (KeyError, TypeError, ValueError, RuntimeError):
         return None
-    means = np.asarray(gaussians.means, dtype=np.float64)
     w = np.clip(out["weights"][0].double().numpy(), 0.0, None)
     w /= w.sum(1, keepdims=True)
-    identity = np.tile(np.eye(4), (NUM_BONES, 1, 1))
+    name = f"{truth.name}/splats" if animation is None else f"{truth.name}/posed_splats:{label}"
     return make_case(
         truth,
-        f"{truth.name}/splats",
-        means,
+        name,
+        np.asarray(gaussians.means, dtype=np.float64),
         None,
         w,
-        means,
-        identity,
+        out["rest_points"][0].double().numpy(),
+        bind_to_input,
         gaussians=gaussians,
-        tolerance_mesh=(c.vertices, c.faces),
+        tolerance_mesh=(posed, c.faces),
     )

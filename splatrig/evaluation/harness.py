@@ -116,14 +116,14 @@ def character_cases(path: Path, animations: int, frames: int, splats: bool) -> t
     cases += [posed_case(truth, a, t) for a, t in animation_frames(truth.character, animations, frames)]
     notes = []
     if splats:
-        s = splat_case(truth)
-        if s is None:
+        frames_of = [(None, 0.0)] + animation_frames(truth.character, animations, frames)
+        made = [splat_case(truth, a, t) for a, t in frames_of]
+        if any(s is None for s in made):
             notes.append(
-                f"{truth.name}: splats case skipped "
+                f"{truth.name}: splats cases skipped "
                 "(splatrig.factory.splats splatify/mesh_to_splats unavailable or failed)"
             )
-        else:
-            cases.append(s)
+        cases += [s for s in made if s is not None]
     return cases, notes
 
 
