@@ -387,3 +387,18 @@ def test_info_command_summarises_a_rig(tmp_path: Path, capsys: pytest.CaptureFix
     assert info["kind"] == "rig" and info["bones"] == 52 and info["points"] == n
     assert info["influences_per_point"] == 2 and info["units"] == "m"
     assert np.allclose(info["heads_bounds_max"], TEMPLATE_HEADS.max(axis=0))
+
+
+def test_crlf_header_and_comments_are_kept(tmp_path: Path) -> None:
+    table = splat_table(n=5, degree=0)
+    data = write_with_plyfile(table, tmp_path / "lf.ply").read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].replace(
+        b"format binary_little_endian 1.0\n", b"format binary_little_endian 1.0\ncomment made by X\n"
+    )
+    (tmp_path / "crlf.ply").write_bytes(header.replace(b"\n", b"\r\n") + data[end:])
+    g = load_ply(tmp_path / "crlf.ply")
+    assert np.array_equal(g.means[:, 0], table["x"])
+    save_ply(g, tmp_path / "out.ply")
+    out = (tmp_path / "out.ply").read_bytes()
+    assert b"comment made by X\n" in out and out.endswith(data[end:])
