@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from splatrig import Gaussians, SplatrigError, load_ply, save_ply
-from splatrig.gaussians import FLAT_LOG_SCALE, SH_C0
+from splatrig.gaussians import FLAT_LOG_SCALE
 
 #: The reference trainer's property order at SH degree 3 (FORMATS.md).
 INRIA_ORDER = (
@@ -224,7 +224,7 @@ def test_activation_helpers_match_the_formulas() -> None:
     with np.errstate(over="ignore"):
         assert np.allclose(g.opacities(), 1 / (1 + np.exp(-x)), atol=1e-7)
     assert np.all(np.isfinite(g.opacities()))
-    assert np.allclose(g.colors(), np.clip(0.5 + SH_C0 * g.sh_dc, 0, 1))
+    assert np.allclose(g.colors(), np.clip(0.5 + 0.28209479177387814 * g.sh_dc, 0, 1))  # C0, FORMATS.md
     assert g.num_sh_bases == 1 and Gaussians.from_arrays(np.zeros((2, 3)), sh_degree=3).num_sh_bases == 16
 
 
