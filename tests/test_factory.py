@@ -282,3 +282,18 @@ def test_stylised_scales_move_children_with_their_parents():
     torch.testing.assert_close(moved[0, 0], point[0] - shift)
     torch.testing.assert_close(t2[0, up_leg] - h2[0, up_leg], (tails - heads)[0, up_leg] * scale[0, up_leg])
     assert PARENTS[leg] == up_leg
+
+
+def test_mirrored_bank_pose_is_the_mirror_image():
+    from splatrig.factory.kinematics import forward_kinematics
+    from splatrig.factory.poses import mirror_pose
+    from splatrig.skeleton import MIRROR, TEMPLATE_HEADS
+
+    g = torch.Generator().manual_seed(2)
+    local = DQ.axis_angle_to_matrix(0.5 * torch.randn(1, 52, 3, generator=g, dtype=torch.float64))
+    heads = torch.from_numpy(TEMPLATE_HEADS)[None]  # symmetric skeleton
+    _, pos = forward_kinematics(heads, local)
+    _, pos_m = forward_kinematics(heads, mirror_pose(local))
+    mirror_x = torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    torch.testing.assert_close(pos_m, pos[:, torch.as_tensor(MIRROR)] * mirror_x)
+    assert not torch.allclose(pos_m, pos)

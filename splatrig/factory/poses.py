@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from ..skeleton import BONE_INDEX, BONE_NAMES, NUM_BONES, SIDE
+from ..skeleton import BONE_INDEX, BONE_NAMES, MIRROR, NUM_BONES, SIDE
 from .dualquat import axis_angle_to_matrix, quaternion_to_matrix
 
 Range = tuple[float, float]
@@ -49,6 +49,8 @@ FINGER_CURL = (-85.0, -100.0, -70.0)
 FINGER_SPREAD = 15.0
 #: Finger bones (thumbs included) of both hands.
 FINGER_BONES = [i for i, n in enumerate(BONE_NAMES) if "Hand" in n and n[-1].isdigit()]
+#: Standard deviation (degrees, per axis and joint) of the jitter added to bank frames.
+BANK_JITTER_DEG = 4.0
 #: A-pose: how far the arms are lowered from the T-pose (degrees).
 A_POSE_ARM_DROP = (38.0, 55.0)
 
@@ -121,6 +123,16 @@ def a_pose_rotvec(batch: int, generator: torch.Generator, device: torch.device) 
     return rotvec
 
 
+def mirror_pose(local: torch.Tensor) -> torch.Tensor:
+    """(B, 52, 3, 3) local rotations -> the left/right mirror-image pose.
+
+    Mirroring through the YZ plane (``M = diag(-1, 1, 1)``) swaps the sides and maps each
+    rotation ``R`` to ``M R M``; on a symmetric skeleton the posed heads mirror exactly.
+    """
+    flip = torch.tensor([-1.0, 1.0, 1.0], dtype=local.dtype, device=local.device)
+    return local[:, torch.as_tensor(MIRROR, device=local.device)] * flip[:, None] * flip[None, :]
+
+
 def sample_poses(
     batch: int,
     generator: torch.Generator,
@@ -158,6 +170,12 @@ def sample_poses(
         pick = torch.randint(0, bank.shape[0], (batch,), generator=generator, device=device)
         q = bank[pick].float()
         frames = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
+        # Half the frames mirrored left <-> right (R -> M R M, M = diag(-1, 1, 1)), and all
+        # jittered by a few degrees per joint, for more poses than the bank holds.
+        mirror = torch.rand(batch, generator=generator, device=device) < 0.5
+        frames = torch.where(mirror[:, None, None, None], mirror_pose(frames), frames)
+        jitter = torch.randn(batch, NUM_BONES, 3, generator=generator, device=device)
+        frames = frames @ axis_angle_to_matrix(math.radians(BANK_JITTER_DEG) * jitter)
         # Motion capture has no fingers: they take the random poses' curls.
         frames[:, FINGER_BONES] = rot[:, FINGER_BONES]
         out = torch.where((kind == 3)[:, None, None, None], frames, out)
