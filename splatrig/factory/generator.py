@@ -237,6 +237,7 @@ class TorchGenerator:
         return fitted + slot["offset"][item] * scale[:, None]
 
     # ----------------------------------------------------------------- the sample
+    @torch.no_grad()
     def sample(self, batch_size: int, num_points: int, *, seed: int | None = None, **variety) -> dict:
         """A batch of random characters (see the module docstring for the pipeline).
 

@@ -86,6 +86,7 @@ def _tangent_frame(n: torch.Tensor, g: torch.Generator) -> torch.Tensor:
     return torch.stack([t1, t2, n], dim=-1)
 
 
+@torch.no_grad()
 def splatify(
     sample: dict,
     num_splats: int,
