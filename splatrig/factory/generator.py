@@ -54,7 +54,7 @@ class Variety:
     """What :meth:`TorchGenerator.sample` varies, and how often (pass fields as keywords).
 
     Attributes:
-        slot_share: probability of wearing an item of each proxy slot.
+        slot_share: probability of wearing an item of each proxy slot (slots left out: 0).
         stick_share / tail_share: probability of a hand-held stick / a tail.
         stylised_share: probability of stylised proportions; ``max_head_scale`` bounds
             the head scale; ``asymmetric_share`` of the stylised ones scale sides apart.
