@@ -352,3 +352,23 @@ def test_browser_shows_the_character_and_the_heat_map_follows_the_bone(viewer):
     ys, xs = np.nonzero(body)
     assert xa.mean() > xs.mean() + 20, "LeftForeArm's heat is not on the character's left"
     assert xb.mean() < xs.mean() and yb.mean() > ys.mean(), "RightUpLeg's heat is not low on the right"
+
+
+@pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed (apt-get install chromium)")
+def test_view_command_screenshot(tmp_path):
+    from PIL import Image
+    from splatrig.viewer.browser import drawn
+
+    from splatrig.cli import main
+    from splatrig.gaussians import save_ply
+    from splatrig.rigfile import save_rig
+
+    g, rig, _ = stick_character(per_bone=40)
+    save_ply(g, tmp_path / "stick.ply")
+    save_rig(rig, tmp_path / "stick.rig.safetensors")  # found beside the input
+    png = tmp_path / "shot.png"
+    args = ["view", str(tmp_path / "stick.ply"), "--colour", "dominant", "--port", str(_free_port())]
+    assert main([*args, "--screenshot", str(png), "--size", "800x500"]) == 0
+    img = np.asarray(Image.open(png).convert("RGB"), dtype=np.int16)
+    assert img.shape == (500, 800, 3)
+    assert drawn(img[:, : 800 - 340]).mean() > 0.01  # the control panel floats at the right

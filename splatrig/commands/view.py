@@ -82,6 +82,10 @@ def run(args: argparse.Namespace) -> int:
     from splatrig.rigfile import load_rig
     from splatrig.skeleton import BONE_INDEX
 
+    try:
+        import viser  # noqa: F401
+    except ImportError:
+        raise SplatrigError('the viewer needs viser: pip install "splatrig[viewer]" (or viser)') from None
     input_path = Path(args.input)
     loaded = load_input(input_path)
     character = character_of(loaded, args.device)
@@ -147,6 +151,8 @@ def _screenshot(viewer, args: argparse.Namespace) -> int:
         w, h = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise SplatrigError(f"--size must look like 1280x720, got {args.size!r}") from None
+    if w < 800 or h < 500:
+        raise SplatrigError(f"--size {args.size} is too small for the control panel; use at least 800x500")
     try:
         viewer.wait_drawn(60)
         with Browser((w, h)) as browser:
