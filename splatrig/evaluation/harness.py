@@ -24,6 +24,9 @@ from .scoring import Prediction, score
 
 CHARACTER_SUFFIXES = (".glb", ".gltf", ".vrm")
 METHODS = ("ours", "nearest", "harmonic", "blender", "truth")
+#: Case kinds in table order (see :mod:`.cases`).
+KINDS = ("bind", "posed", "splats", "posed_splats")
+NEEDS_MESH = "needs a mesh"
 #: Columns of the tables: (score key, header, format).
 COLUMNS = (
     ("cd_j2j", "CD-J2J %", "{:.2f}"),
@@ -79,7 +82,7 @@ def _ours(case: Case) -> Prediction:
 def _weights_method(fn: Callable[[Case], np.ndarray], mesh_only: bool) -> Callable[[Case], Prediction]:
     def run(case: Case) -> Prediction:
         if mesh_only and case.faces is None:
-            raise BaselineUnavailable("needs a mesh")
+            raise BaselineUnavailable(NEEDS_MESH)
         return Prediction.with_true_skeleton(case, fn(case))
 
     return run
@@ -192,8 +195,10 @@ def _table(groups: list[tuple[str, str, list[Result]]]) -> list[str]:
 
 
 def _grouped(results: list[Result], methods: tuple[str, ...]) -> list[tuple[str, str, list[Result]]]:
-    kinds = list(dict.fromkeys(r.kind for r in results))
-    return [(k, m, [r for r in results if r.kind == k and r.method == m]) for k in kinds for m in methods]
+    """(kind, method, results) in KINDS order; methods that cannot take a kind's input are left out."""
+    kinds = [k for k in KINDS if any(r.kind == k for r in results)]
+    groups = [(k, m, [r for r in results if r.kind == k and r.method == m]) for k in kinds for m in methods]
+    return [g for g in groups if not g[2] or any(r.note != NEEDS_MESH for r in g[2])]
 
 
 def markdown_report(results: list[Result], notes: list[str], methods: tuple[str, ...], header: str) -> str:
@@ -207,7 +212,7 @@ def markdown_report(results: list[Result], notes: list[str], methods: tuple[str,
         if cases:
             out += [f"Posed frames: {', '.join(c.split(':', 1)[1] for c in cases)}.", ""]
         out += _table(_grouped(mine, methods))
-    unavailable = sorted({f"{r.method}: {r.note}" for r in results if r.note})
+    unavailable = sorted({f"{r.method}: {r.note}" for r in results if r.note and r.note != NEEDS_MESH})
     if notes or unavailable:
         out += ["", "## Notes", ""] + [f"- {n}" for n in notes + unavailable]
     return "\n".join(out) + "\n"
