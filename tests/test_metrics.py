@@ -286,3 +286,26 @@ def test_blender_weights_on_a_cylinder() -> None:
     v, f, heads, tails, present = _two_bone_cylinder()
     w = blender_weights(v, f, heads, tails, present, height=2.0)
     _check_two_bone_weights(w, v)
+
+
+def test_real_character_as_splats() -> None:
+    path = CHARACTERS / "gdquest_gdbot.glb"
+    if not path.exists():
+        pytest.skip(f"{path} is not available")
+    pytest.importorskip("splatrig.factory.splats")
+    from splatrig.evaluation.cases import character_truth, splat_case
+    from splatrig.evaluation.gltf_skin import load_skinned
+
+    truth = character_truth(load_skinned(path))
+    case = splat_case(truth, 0, 0.3, num_splats=3000)
+    assert case is not None and case.kind == "posed_splats" and len(case.gaussians) == 3000
+    np.testing.assert_allclose(case.weights.sum(1), 1.0)
+    # Splats sit on (or, for the interior share, just under) the posed surface.
+    from scipy.spatial import cKDTree
+
+    posed = load_skinned(path)
+    joint_world = posed.joint_world(posed.node_pose(posed.animations[0], 0.3))
+    gap = cKDTree(posed.skin(joint_world)).query(case.points)[0]
+    assert np.median(gap) < 0.02 * case.height
+    s = score(case, Prediction.with_true_skeleton(case, case.weights, skeleton_given=False))
+    assert s["weight_error"] == 0.0 and s["pose_to_rest"] < 0.05
