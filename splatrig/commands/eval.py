@@ -25,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--animations", type=int, default=2, help="animations per character to pose it by")
     p.add_argument("--frames", type=int, default=1, help="frames per animation")
     p.add_argument("--no-splats", action="store_true", help="skip the splat cases")
+    p.add_argument("--weights", metavar="FILE", help="network weights for 'ours' (default: the shipped ones)")
     p.add_argument("--quiet", action="store_true", help="no per-case log lines")
 
 
@@ -47,12 +48,14 @@ def run(args: argparse.Namespace) -> int:
         frames=args.frames,
         splats=not args.no_splats,
         log=(lambda s: None) if args.quiet else print,
+        weights=args.weights,
     )
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     header = (
         "# Rigging on real characters\n\n"
         f"Produced by `splatrig eval` on {stamp}: {len(characters)} characters, "
-        f"{args.animations} animation(s) × {args.frames} frame(s) each for the posed cases.\n"
+        f"{args.animations} animation(s) × {args.frames} frame(s) each for the posed cases; "
+        f"ours = `splatrig.rig` with {args.weights or 'the shipped weights'}.\n"
         "Distances in percent of the character's bind-pose height (extent along +Y); weight error is "
         "½ L1 (0..1); IoU/precision/recall use the RigNet tolerance (local shape diameter). "
         "Baselines are given the ground-truth skeleton and pose-to-rest, so only weight, deformation "

@@ -9,6 +9,7 @@ rigid pose-to-rest model leaves on characters with twist or helper joints.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -57,8 +58,9 @@ class Result:
     note: str = ""
 
 
-def _ours(case: Case) -> Prediction:
-    """Our rig of the case's input through :func:`splatrig.rig`; raises BaselineUnavailable."""
+def _ours(case: Case, weights: str | Path | None = None) -> Prediction:
+    """Our rig of the case's input through :func:`splatrig.rig` (network ``weights``, default the
+    shipped ones); raises BaselineUnavailable when it cannot run."""
     try:
         from splatrig import rig as rig_fn
     except ImportError as e:
@@ -73,7 +75,7 @@ def _ours(case: Case) -> Prediction:
         normals = trimesh.Trimesh(case.points, case.faces, process=False).vertex_normals
         target = Mesh(case.points.astype(np.float32), case.faces, normals.astype(np.float32))
     try:
-        rigged, _ = rig_fn(target, rest=False)
+        rigged, _ = rig_fn(target, rest=False, weights=weights)
     except (SplatrigError, FileNotFoundError, RuntimeError) as e:
         raise BaselineUnavailable(f"splatrig.rig failed ({e})") from None
     return Prediction.from_rig(rigged)
@@ -137,8 +139,14 @@ def evaluate(
     frames: int = 1,
     splats: bool = True,
     log: Callable[[str], None] = print,
+    weights: str | Path | None = None,
 ) -> tuple[list[Result], list[str]]:
-    """Score ``methods`` on every case of ``characters``; returns results and notes."""
+    """Score ``methods`` on every case of ``characters``; returns results and notes.
+
+    ``weights`` are the network weights ``ours`` uses (default: the shipped ones).
+    """
+    runners = dict(RUNNERS)
+    runners["ours"] = functools.partial(_ours, weights=weights)
     results: list[Result] = []
     notes: list[str] = []
     for path in characters:
@@ -154,7 +162,7 @@ def evaluate(
                 start = time.perf_counter()
                 res = Result(path.stem, case.name, case.kind, method)
                 try:
-                    pred = RUNNERS[method](case)
+                    pred = runners[method](case)
                     seconds = time.perf_counter() - start
                     res.scores = score(case, pred) | {"seconds": seconds}
                 except BaselineUnavailable as e:
