@@ -238,6 +238,29 @@ def test_mesh_characters_pose_and_colour_by_weight():
         v.close()
 
 
+def test_translucent_mesh_glb_keeps_vertex_colours():
+    import io
+    import json
+    import struct
+
+    import trimesh
+    from splatrig.viewer.character import vertex_colored_glb
+
+    box = trimesh.creation.box()
+    rgb = np.tile([1.0, 0.5, 0.0], (len(box.vertices), 1))
+    glb = vertex_colored_glb(box.vertices, box.faces, rgb, 0.4)
+    (n,) = struct.unpack_from("<I", glb, 12)
+    doc = json.loads(glb[20 : 20 + n])
+    assert doc["materials"][0]["alphaMode"] == "BLEND"
+    assert doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"][3] == pytest.approx(0.4)
+    assert all(
+        "COLOR_0" in prim["attributes"] and prim["material"] == 0 for prim in doc["meshes"][0]["primitives"]
+    )
+    back = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh", process=False)  # still a valid GLB
+    assert len(back.vertices) == len(box.vertices) and len(back.faces) == len(box.faces)
+    np.testing.assert_allclose(back.vertices, box.vertices, atol=1e-6)
+
+
 def test_playing_sends_the_thinned_set_and_pausing_the_full_one():
     from splatrig.viewer.app import Viewer
 

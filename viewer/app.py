@@ -10,6 +10,7 @@ rendering works).
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -22,7 +23,7 @@ from splatrig.rigfile import Rig
 from splatrig.skeleton import BONE_INDEX, BONE_NAMES
 
 from . import colors as colorings
-from .character import MeshCharacter, SplatCharacter, decimation
+from .character import MeshCharacter, SplatCharacter, decimation, vertex_colored_glb
 from .poses import (
     ANIMATED,
     INPUT,
@@ -40,8 +41,8 @@ SETTLE_S = 0.3
 OWN, WEIGHT, DOMINANT = "own colour", "bone weight", "dominant bone"
 BONE_RGB = np.array([250, 250, 250], np.uint8)
 PICKED_RGB = np.array([230, 0, 200], np.uint8)
-#: Splat opacity multiplier while the skeleton is shown (bones inside the body show through).
-XRAY_OPACITY = 0.25
+#: Opacity (splats: a multiplier) while a skeleton is shown, so the bones inside show through.
+XRAY_OPACITY = {"splats": 0.25, "mesh": 0.5}
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,7 @@ class Viewer:
         self._color_cache: dict[tuple[str, int, bool], np.ndarray] = {}
         self._pose_cache: dict[tuple, object] = {}
         self._cond = threading.Condition()
-        opacity = XRAY_OPACITY if rig is not None and character.kind == "splats" else 1.0
+        opacity = XRAY_OPACITY[character.kind] if rig is not None else 1.0
         self._state, self._version, self._changed_at = ViewState(opacity=opacity), 0, 0.0
         self._drawn: tuple[int, bool] = (-1, False)
         self._stop = threading.Event()
@@ -201,19 +202,18 @@ class Viewer:
         if self.frames is not None:
             info += f" · clip of {len(self.frames)} frames"
         gui.add_markdown(info)
+        self.gui_status = gui.add_markdown("")
         poses = (
             [INPUT]
             + ([REST] if self.rig is not None else [])
             + ([ANIMATED] if self.frames is not None else [])
         )
         self.gui_pose = gui.add_dropdown("Pose", poses, initial_value=INPUT)
-        self.gui_pose.on_update(lambda _: self._update(pose=self.gui_pose.value))
+        self.gui_pose.on_update(self._on_pose)
         has_rig = self.rig is not None
         self.gui_skeleton = gui.add_checkbox("Skeleton", has_rig, visible=has_rig)
         self.gui_skeleton.on_update(lambda _: self._update(skeleton=self.gui_skeleton.value))
-        self.gui_opacity = gui.add_slider(
-            "Opacity", 0.05, 1.0, 0.05, self._state.opacity, visible=self.character.kind == "splats"
-        )
+        self.gui_opacity = gui.add_slider("Opacity", 0.05, 1.0, 0.05, self._state.opacity)
         self.gui_opacity.on_update(lambda _: self._update(opacity=float(self.gui_opacity.value)))
         colorings_list = [OWN, WEIGHT, DOMINANT] if has_rig else [OWN]
         self.gui_coloring = gui.add_dropdown("Colour", colorings_list, initial_value=OWN)
@@ -274,6 +274,11 @@ class Viewer:
             changes["coloring"] = WEIGHT
         self._update(**changes)
 
+    def _on_pose(self, _event) -> None:
+        pose = self.gui_pose.value
+        # The clip only plays in the animated pose: leaving it pauses.
+        self._update(pose=pose, **({} if pose == ANIMATED else {"playing": False}))
+
     def _on_play(self, play: bool) -> None:
         if play and self.gui_pose.value != ANIMATED:
             self.gui_pose.value = ANIMATED
@@ -312,7 +317,14 @@ class Viewer:
                 with self._cond:
                     self._cond.wait(max(wait, 0.005))
                 continue
-            self._draw(state, full=not fast)
+            try:
+                self._draw(state, full=not fast)
+                if self.gui_status.content:
+                    self.gui_status.content = ""
+            except Exception as e:  # keep serving; say what went wrong, in the panel and the terminal
+                self.gui_status.content = f"Drawing failed: {type(e).__name__}: {e}"
+                print(f"splatrig view: drawing failed: {type(e).__name__}: {e}", file=sys.stderr)
+                fast = False  # do not retry this state
             with self._cond:
                 self._drawn = (version, not fast)
                 self._cond.notify_all()
@@ -350,8 +362,6 @@ class Viewer:
         return self._pose_cache[key]
 
     def _draw(self, state: ViewState, full: bool) -> None:
-        import trimesh
-
         pose = self._pose(state)
         rgb = self._colors(state, full)
         posed = self._posed(pose, full)
@@ -364,9 +374,8 @@ class Viewer:
             else:
                 self._splats.set_gaussians(b.centers, b.covariances, rgb, alpha)
         else:
-            vc = np.concatenate([(rgb * 255).astype(np.uint8), np.full((len(rgb), 1), 255, np.uint8)], 1)
-            mesh = trimesh.Trimesh(posed, self.character.faces, vertex_colors=vc, process=False)
-            self.server.scene.add_mesh_trimesh("/character", mesh)
+            glb = vertex_colored_glb(posed, self.character.faces, rgb, state.opacity)
+            self.server.scene.add_glb("/character", glb)
         if self.rig is not None:
             heads, tails = posed_bones(self.rig, pose)
             with self.server.atomic():

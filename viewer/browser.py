@@ -38,6 +38,7 @@ FLAGS = (
     "--disable-sync",
     "--hide-scrollbars",
     "--mute-audio",
+    "--disable-dev-shm-usage",  # small /dev/shm in containers
 )
 
 

@@ -7,6 +7,8 @@ plays only a fixed random subset is skinned and sent (:func:`decimation`).
 
 from __future__ import annotations
 
+import json
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,3 +119,39 @@ class MeshCharacter:
 
             v = np.asarray(skin_points(v, weights, pose.transforms, device=self.device), dtype=np.float32)
         return transform_points(pose.display, v)
+
+
+def vertex_colored_glb(vertices: np.ndarray, faces: np.ndarray, rgb: np.ndarray, opacity: float) -> bytes:
+    """A binary glTF of the mesh with per-vertex ``rgb`` (V, 3) in [0, 1], drawn ``opacity`` opaque.
+
+    trimesh writes vertex colours without a material (so always opaque); the JSON chunk
+    gets one material with ``alphaMode: BLEND`` and alpha ``opacity`` (the vertex colours
+    multiply its white base colour), so bones inside the body show through.
+    """
+    import trimesh
+
+    alpha = np.full((len(rgb), 1), 255, np.uint8)
+    colors = np.concatenate([(np.clip(rgb, 0, 1) * 255).astype(np.uint8), alpha], axis=1)
+    glb = trimesh.Trimesh(vertices, faces, vertex_colors=colors, process=False).export(file_type="glb")
+    if opacity >= 1.0:
+        return glb
+    (json_len,) = struct.unpack_from("<I", glb, 12)
+    doc = json.loads(glb[20 : 20 + json_len])
+    doc["materials"] = [
+        {
+            "pbrMetallicRoughness": {
+                "baseColorFactor": [1.0, 1.0, 1.0, float(opacity)],
+                "metallicFactor": 0.0,
+            },
+            "alphaMode": "BLEND",
+            "doubleSided": True,
+        }
+    ]
+    for mesh in doc["meshes"]:
+        for primitive in mesh["primitives"]:
+            primitive["material"] = 0
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
+    rest = glb[20 + json_len :]
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + rest
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body
