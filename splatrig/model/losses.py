@@ -32,6 +32,8 @@ def pose_to_rest_points(
     Args: points (B, N, 3), weights (B, N, 52), rotations (B, 52, 3, 3), heads (B, 52, 3).
     Returns: (B, N, 3).
     """
+    points, weights, rotations = points.float(), weights.float(), rotations.float()
+    posed_heads, rest_heads = posed_heads.float(), rest_heads.float()
     moved = (
         torch.einsum("bjkl,bnl->bnjk", rotations, points)
         + (rest_heads - torch.einsum("bjkl,bjl->bjk", rotations, posed_heads))[:, None]

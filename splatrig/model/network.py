@@ -235,8 +235,9 @@ class WeightDecoder(nn.Module):
         h = h + self.skeleton(seg.flatten(-2).to(h.dtype))
         h = self.latent_block(h, kv=context[0])
         h = self.bone_block(h, kv=context[1])
+        h = self.norm(h).float()
         with torch.autocast(h.device.type, enabled=False):
-            return self.head(self.norm(h).float()) - self.distance_gain * seg[..., 3]
+            return self.head(h) - self.distance_gain * seg[..., 3]
 
 
 class FineNet(nn.Module):
