@@ -59,9 +59,8 @@ def body_check(asset: str) -> None:
             print(f"| {name} | n/a ({e}) | | |")
             continue
         seconds = time.perf_counter() - start
-        print(
-            f"| {name} | {weight_error(w, truth):.3f} | {100 * dominant_accuracy(w, truth):.1f} | {seconds:.1f} |"
-        )
+        dominant = 100 * dominant_accuracy(w, truth)
+        print(f"| {name} | {weight_error(w, truth):.3f} | {dominant:.1f} | {seconds:.1f} |")
 
 
 if __name__ == "__main__":
