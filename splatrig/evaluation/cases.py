@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..gaussians import Gaussians
 from ..quaternion import from_axis_angle, to_matrix
 from ..skeleton import BONE_INDEX, BONE_NAMES, NUM_BONES, PARENTS
 from .bone_map import BoneMap, bind_skeleton, ground_truth_weights, map_bones, nearest_present
@@ -56,7 +57,7 @@ class Case:
     name: str
     points: np.ndarray
     faces: np.ndarray | None
-    gaussians: object | None
+    gaussians: Gaussians | None
     heads: np.ndarray
     tails: np.ndarray
     present: np.ndarray
@@ -186,7 +187,7 @@ def make_case(
     weights: np.ndarray,
     bind_points: np.ndarray,
     bind_to_input: np.ndarray,
-    gaussians: object | None = None,
+    gaussians: Gaussians | None = None,
     tolerance_mesh: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Case:
     """Assemble a :class:`Case` from posed points and the bind→input maps (52, 4, 4)."""
@@ -301,6 +302,7 @@ def splat_case(
 
     dq = np.zeros((NUM_BONES, 8))
     dq[:, 0] = 1.0
+    # splatify copies the factory's per-character labels through; we have none of them.
     sample = {k: torch.zeros(1) for k in getattr(factory_splats, "_PER_CHARACTER", ())}
     sample |= {
         "points": batch(np.einsum("nk,nkd->nd", bary, posed[corner])),
