@@ -92,6 +92,18 @@ class Clock:
         if self.cuda:
             torch.cuda.synchronize()
 
+    def graph(self, fn, reps: int, stream: wp.Stream):
+        """``reps`` calls of ``fn`` (Warp launches) captured in one CUDA graph: timing it
+        leaves out Python's launch overhead."""
+        fn()
+        wp.capture_begin(stream=stream)
+        try:
+            for _ in range(reps):
+                fn()
+        finally:
+            graph = wp.capture_end(stream=stream)
+        return lambda: wp.capture_launch(graph, stream=stream)
+
 
 def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     aw, ax, ay, az = a.unbind(-1)
@@ -153,10 +165,21 @@ def bench_device(device: str, data: dict, frames: int, samples: int, compile_tor
     tt = {k: torch.from_numpy(v).to(tdev) for k, v in data.items()}
     res: dict[str, float] = {}
 
-    def show(name: str, ms: float, frames_done: int = 1, nbytes: int | None = None) -> None:
+    def show(name: str, ms: float, frames_done: int = 1, nbytes: int | None = None, note: str = "") -> None:
         res[name] = ms / frames_done
         bw = f"  {nbytes * n / (ms / frames_done) / 1e6:7.0f} GB/s" if nbytes else ""
-        print(f"  {name:<52s} {ms / frames_done:9.4f} ms/frame{bw}", flush=True)
+        print(f"  {name:<52s} {ms / frames_done:9.4f} ms/frame{bw}{note}", flush=True)
+
+    def show_warp(name: str, fn, per_sample: int, frames_done: int = 1, nbytes: int | None = None) -> None:
+        """Warp launches: on CUDA timed inside a CUDA graph (the Python-launch time in brackets)."""
+        ms = clock(fn, per_sample)
+        if not clock.cuda:
+            return show(name, ms, frames_done, nbytes)
+        try:
+            graph_ms = clock(clock.graph(fn, per_sample, stream)) / per_sample
+        except Exception as e:  # noqa: BLE001 (report and keep the plain timing)
+            return show(name, ms, frames_done, nbytes, f"  (graph failed: {type(e).__name__}: {e})")
+        show(name, graph_ms, frames_done, nbytes, f"  (python launches {ms / frames_done:.4f})")
 
     real, dual, scales = K.dqs_tables(data["transforms"])
     w = lambda a, dt: K.as_warp(a, dt, device)  # noqa: E731
@@ -195,25 +218,25 @@ def bench_device(device: str, data: dict, frames: int, samples: int, compile_tor
         if nthreads is not None:
             os.environ["SPLATRIG_CPU_THREADS"] = str(nthreads)
         kern, args = dqs_args(1, False)
-        show(f"warp DQS SH0, 1 frame/launch{label}", clock(warp_run(kern, args, 1), per), nbytes=BYTES_DQS)
+        show_warp(f"warp DQS SH0, 1 frame/launch{label}", warp_run(kern, args, 1), per, nbytes=BYTES_DQS)
         kern, args = dqs_args(frames, False)
         fpts = [1, 2, 4, frames] if clock.cuda else [frames]
         for fpt in fpts:
             name = f"warp DQS SH0, {frames} frames/launch ({fpt}/thread){label}"
-            show(name, clock(warp_run(kern, args, frames, fpt), max(1, per // frames)), frames)
+            show_warp(name, warp_run(kern, args, frames, fpt), max(1, per // frames), frames)
         kern, args = dqs_args(1, True)
-        show(f"warp DQS SH3, 1 frame/launch{label}", clock(warp_run(kern, args, 1), per), nbytes=BYTES_SH3)
+        show_warp(f"warp DQS SH3, 1 frame/launch{label}", warp_run(kern, args, 1), per, nbytes=BYTES_SH3)
         kern, args = dqs_args(sh_frames, True)
         if sh_frames > 1:
             name = f"warp DQS SH3, {sh_frames} frames/launch{label}"
-            show(name, clock(warp_run(kern, args, sh_frames), max(1, per // sh_frames)), sh_frames)
+            show_warp(name, warp_run(kern, args, sh_frames), max(1, per // sh_frames), sh_frames)
     os.environ.pop("SPLATRIG_CPU_THREADS", None)
 
     bones = w(tt["transforms"][:1], wp.mat44)
     lbs_args = [*weights, bones, *src, K.placeholder(wp.vec3, 2, device), 0, *K.sh_constants()]
     lbs_args += [w(out_m[:1], wp.vec3), w(out_q[:1], wp.vec4), w(out_ls[:1], wp.vec3)]
     lbs_args += [K.placeholder(wp.vec3, 3, device)]
-    show("warp LBS SH0 (Σ' = AΣAᵀ re-decomposed)", clock(warp_run(K.lbs_splats, lbs_args, 1), per))
+    show_warp("warp LBS SH0 (Σ' = AΣAᵀ re-decomposed)", warp_run(K.lbs_splats, lbs_args, 1), per)
 
     # Where the DQS time goes: the same kernel with spatially coherent weights (splats sorted
     # by their bones, as neighbouring splats of a real character share bones), and a kernel
@@ -221,13 +244,12 @@ def bench_device(device: str, data: dict, frames: int, samples: int, compile_tor
     order = np.lexsort(data["indices"].T[::-1])
     coherent = [w(data["indices"][order], wp.int32), w(data["values"][order], wp.float32), 0]
     kern, args = dqs_args(1, False)
-    show(
-        "warp DQS SH0, 1 frame/launch, coherent weights",
-        clock(warp_run(kern, [*coherent, *args[3:]], 1), per),
+    show_warp(
+        "warp DQS SH0, 1 frame/launch, coherent weights", warp_run(kern, [*coherent, *args[3:]], 1), per
     )
     copy_args = [weights[0], weights[1], src[0], src[1], w(out_m[:1], wp.vec3), w(out_q[:1], wp.vec4)]
     copy = lambda: wp.launch(copy_88_bytes, dim=n, inputs=copy_args, device=device, stream=stream)  # noqa: E731
-    show("warp copy of the same 88 B/splat, no maths", clock(copy, per), nbytes=BYTES_DQS)
+    show_warp("warp copy of the same 88 B/splat, no maths", copy, per, nbytes=BYTES_DQS)
 
     out = SkinnedFrames(out_m[:1], out_q[:1])
     wts = as_weights((tt["indices"], tt["values"]))  # validated once, as a viewer would
@@ -299,7 +321,12 @@ def main() -> None:
         frames = a.frames if device.startswith("cuda") else min(a.frames, 4)
         print(f"[{device}] {name}")
         data = inputs(a.n, a.k, frames)
-        bench_device(device, data, frames, a.samples if device.startswith("cuda") else 5, not a.no_compile)
+        samples = a.samples if device.startswith("cuda") else 5
+        if device.startswith("cuda"):
+            with torch.cuda.stream(torch.cuda.Stream()):  # graphs cannot capture the legacy stream
+                bench_device(device, data, frames, samples, not a.no_compile)
+        else:
+            bench_device(device, data, frames, samples, not a.no_compile)
 
 
 if __name__ == "__main__":
