@@ -126,7 +126,10 @@ class Browser:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise SplatrigError(f"Chromium did not answer {what} within {self.timeout_s:.0f} s")
-            message = json.loads(self._ws.recv(timeout=left))
+            try:
+                message = json.loads(self._ws.recv(timeout=left))
+            except TimeoutError:
+                raise SplatrigError(f"Chromium did not answer {what} within {self.timeout_s:.0f} s") from None
             if wanted(message):
                 return message
             if "method" in message:
