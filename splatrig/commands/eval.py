@@ -26,6 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=1, help="frames per animation")
     p.add_argument("--no-splats", action="store_true", help="skip the splat cases")
     p.add_argument("--weights", metavar="FILE", help="network weights for 'ours' (default: the shipped ones)")
+    p.add_argument("--json", metavar="FILE.json", help="also write every case's raw scores as JSON")
     p.add_argument("--quiet", action="store_true", help="no per-case log lines")
 
 
@@ -67,4 +68,11 @@ def run(args: argparse.Namespace) -> int:
         tmp.write_text(report)
     print(report)
     print(f"wrote {out}")
+    if args.json:
+        import dataclasses
+        import json
+
+        with atomic_path(args.json) as tmp:
+            tmp.write_text(json.dumps([dataclasses.asdict(r) for r in results], indent=1))
+        print(f"wrote {args.json}")
     return 0
