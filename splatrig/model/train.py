@@ -94,7 +94,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--warmup", type=float, default=0.04, help="share of the budget")
     p.add_argument("--val-every", type=int, default=250)
     p.add_argument("--val-batches", type=int, default=4)
-    p.add_argument("--init", nargs="*", default=None, help="fp32 weight shards to start from")
+    p.add_argument("--init", nargs="*", default=None, help="weights (file or shards) to start from")
+    p.add_argument("--config", default=None, help="network size as NetConfig JSON (default: NetConfig())")
     p.add_argument("--export", default=None, help="write fp16 weight shards PREFIX.i.safetensors at the end")
     p.add_argument("--variety", default="", help="factory keyword arguments, k=v,k=v (floats)")
     return p.parse_args(argv)
@@ -126,7 +127,10 @@ def main(argv: list[str] | None = None) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "ckpt.pt"
 
-    model = load_weights(args.init, device)[0].train() if args.init else RigModel(NetConfig()).to(device)
+    if args.init:
+        model = load_weights(args.init, device)[0].train()
+    else:
+        model = RigModel(NetConfig.from_json(args.config) if args.config else NetConfig()).to(device)
     cfg = model.cfg
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
     state = {"step": 0, "seconds": 0.0, "samples": 0}
