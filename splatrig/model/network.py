@@ -156,9 +156,10 @@ class BoneDecoder(nn.Module):
     """Structure-aware decoder: 52 bone tokens, each attending only to its ancestors,
     each told its parent's prediction; run level by level at inference."""
 
-    def __init__(self, cfg: StageConfig, encoding: FourierEncoding) -> None:
+    def __init__(self, cfg: StageConfig) -> None:
         super().__init__()
-        self.encoding = encoding
+        # Few, low frequencies: a parent's prediction error must not scramble its encoding.
+        self.encoding = FourierEncoding(num_freqs=4)
         self.query = nn.Parameter(torch.randn(NUM_BONES, cfg.width) * 0.02)
         self.parent_embed = nn.Linear(encoding.out_dim(PARENT_IN), cfg.width)
         self.blocks = nn.ModuleList(
@@ -246,7 +247,7 @@ class FineNet(nn.Module):
     def __init__(self, cfg: StageConfig, weight_width: int, weight_heads: int, weight_mlp_ratio: int) -> None:
         super().__init__()
         self.encoder = ShapeEncoder(cfg, use_normals=True)
-        self.bones = BoneDecoder(cfg, self.encoder.encoding)
+        self.bones = BoneDecoder(cfg)
         self.weights = WeightDecoder(weight_width, weight_heads, cfg.width, weight_mlp_ratio)
 
     def forward(

@@ -35,6 +35,7 @@ from .weights_io import load_weights, save_sharded
 
 VAL_SEED = 10**9
 SKELETON_NOISE = 0.02  # std (normalised units) of the skeleton the weight decoder trains on
+PARENT_NOISE = 0.02  # std of the parent values the bone decoder is teacher-forced with
 
 
 class TrainStep(nn.Module):
@@ -47,7 +48,8 @@ class TrainStep(nn.Module):
     def forward(self, t: Targets) -> dict[str, torch.Tensor]:
         heads, frame = self.model.coarse(t.coarse_points)
         fine = self.model.fine
-        lat, tokens, out = fine(t.points, t.normals, teacher=t.bones)
+        teacher = t.bones + PARENT_NOISE * torch.randn_like(t.bones)
+        lat, tokens, out = fine(t.points, t.normals, teacher=teacher)
         noisy = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
         ctx = fine.weights.context(lat, tokens)
         logits = fine.weights(t.points, t.normals, noisy[..., POSED_HEAD], noisy[..., POSED_TAIL], ctx)
