@@ -161,7 +161,7 @@ class BoneDecoder(nn.Module):
         # Few, low frequencies: a parent's prediction error must not scramble its encoding.
         self.encoding = FourierEncoding(num_freqs=4)
         self.query = nn.Parameter(torch.randn(NUM_BONES, cfg.width) * 0.02)
-        self.parent_embed = nn.Linear(encoding.out_dim(PARENT_IN), cfg.width)
+        self.parent_embed = nn.Linear(self.encoding.out_dim(PARENT_IN), cfg.width)
         self.blocks = nn.ModuleList(
             Block(cfg.width, cfg.heads, cross=True) for _ in range(cfg.decoder_layers)
         )
