@@ -207,8 +207,11 @@ def test_rest_pose_puts_the_splats_back_on_the_template():
         # Splats whose two bones share one transform come back exactly (the forearm and
         # below follow LeftArm/RightArm rigidly; the torso and legs never moved).
         exact = ~np.isin(own, [BONE_INDEX["LeftArm"], BONE_INDEX["RightArm"]])
-        np.testing.assert_allclose(v._splats.centers[exact], rest_means[exact], atol=2e-3)  # float16 wire
-        np.testing.assert_allclose(v._bones.points[:, 0], TEMPLATE_HEADS, atol=1e-5)
+        # The browser's units: the character is drawn DISPLAY_SIZE (100) units tall.
+        metres = v._splats.centers / v._unit
+        np.testing.assert_allclose(v._unit * 1.78, 100, rtol=0.1)
+        np.testing.assert_allclose(metres[exact], rest_means[exact], atol=1e-4)
+        np.testing.assert_allclose(v._bones.points[:, 0] / v._unit, TEMPLATE_HEADS, atol=1e-5)
     finally:
         v.close()
 
@@ -289,7 +292,7 @@ def test_playing_sends_the_thinned_set_and_pausing_the_full_one():
         assert _splat_count(v) == len(g)
         hips = own == BONE_INDEX["Hips"]
         rest = transform_points(np.linalg.inv(a_pose_transforms())[own], g.means)
-        np.testing.assert_allclose(v._splats.centers[hips], rest[hips] + [0, 0.5, 0], atol=2e-3)
+        np.testing.assert_allclose(v._splats.centers[hips] / v._unit, rest[hips] + [0, 0.5, 0], atol=1e-4)
     finally:
         v.close()
 

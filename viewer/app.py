@@ -38,6 +38,10 @@ from .poses import (
 
 #: Seconds without a change before the full-resolution set replaces the decimated one.
 SETTLE_S = 0.3
+#: The character's size in the browser's units. viser sends covariances as float16, whose
+#: normal range starts at 6e-5 (a variance of (8 mm)²): splats of a character in metres
+#: would lose precision or round to zero, so the scene is drawn scaled to this size.
+DISPLAY_SIZE = 100.0
 OWN, WEIGHT, DOMINANT = "own colour", "bone weight", "dominant bone"
 BONE_RGB = np.array([250, 250, 250], np.uint8)
 PICKED_RGB = np.array([230, 0, 200], np.uint8)
@@ -108,6 +112,7 @@ class Viewer:
         self.host = host
         self.server.gui.configure_theme(show_logo=False, show_share_button=False, control_width="medium")
         self.server.scene.set_up_direction("+y")
+        self._unit = self._display_unit()
         self._frame_camera()
         self._build_gui(fps, export, default_out)
         self._build_skeleton()
@@ -164,17 +169,27 @@ class Viewer:
 
     # ------------------------------------------------------------------ building
 
+    def _display_unit(self) -> float:
+        """Scale from the character's units to the browser's (see :data:`DISPLAY_SIZE`)."""
+        pts = self._input_points(input_pose(self.rig))
+        size = float(max(np.percentile(pts, 99, axis=0) - np.percentile(pts, 1, axis=0)))
+        return DISPLAY_SIZE / size if size > 0 else 1.0
+
+    def _in_display_units(self, pose: Pose) -> Pose:
+        unit = np.diag([self._unit] * 3 + [1.0]).astype(np.float32)
+        return replace(pose, display=unit @ pose.display)
+
     def _frame_camera(self) -> None:
         """Frame the character (and, with a clip, the ground its hips cover) from the front
         (+Z in the canonical frame), or from its left side when the clip travels along Z."""
-        pose = input_pose(self.rig)
+        pose = self._in_display_units(input_pose(self.rig))
         pts = self._input_points(pose)
         lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
         self._scale = float(max(hi - lo)) or 1.0
         side = False
         if self.frames is not None:
             hips = self.rig.heads[BONE_INDEX["Hips"]]
-            travel = transform_points(self.frames[:, BONE_INDEX["Hips"]], hips)
+            travel = self._unit * transform_points(self.frames[:, BONE_INDEX["Hips"]], hips)
             travel = travel - transform_points(pose.display, hips)
             lo, hi = lo + np.minimum(travel.min(axis=0), 0), hi + np.maximum(travel.max(axis=0), 0)
             extent = travel.max(axis=0) - travel.min(axis=0)
@@ -187,6 +202,7 @@ class Viewer:
         cam.look_at = tuple(centre)
         cam.position = tuple(centre + direction / np.linalg.norm(direction) * distance)
         cam.up = (0.0, 1.0, 0.0)
+        cam.near, cam.far = 0.01 * distance, 100.0 * distance
 
     def _input_points(self, pose: Pose) -> np.ndarray:
         if isinstance(self.character, SplatCharacter):
@@ -241,7 +257,7 @@ class Viewer:
 
         if self.rig is None:
             return
-        heads, tails = posed_bones(self.rig, input_pose(self.rig))
+        heads, tails = posed_bones(self.rig, self._in_display_units(input_pose(self.rig)))
         self._bones = self.server.scene.add_line_segments(
             "/skeleton/bones",
             np.stack([heads, tails], axis=1),
@@ -331,10 +347,12 @@ class Viewer:
 
     def _pose(self, state: ViewState) -> Pose:
         if state.pose == REST and self.rig is not None:
-            return rest_pose(self.rig)
-        if state.pose == ANIMATED and self.frames is not None:
-            return frame_pose(self.frames, min(state.frame, len(self.frames) - 1))
-        return input_pose(self.rig)
+            pose = rest_pose(self.rig)
+        elif state.pose == ANIMATED and self.frames is not None:
+            pose = frame_pose(self.frames, min(state.frame, len(self.frames) - 1))
+        else:
+            pose = input_pose(self.rig)
+        return self._in_display_units(pose)
 
     def _colors(self, state: ViewState, full: bool) -> np.ndarray:
         """(n, 3) colours of the full or the playback set (the last two asked for are kept)."""
