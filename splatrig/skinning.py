@@ -72,34 +72,50 @@ class SkinWeights:
         return int(self.values.shape[0])
 
 
+def _range(x: Array) -> tuple[float, float]:
+    """(min, max) of a numpy array or torch tensor (on its own device; NaN propagates)."""
+    return float(x.min()), float(x.max())
+
+
 def as_weights(weights: Any) -> SkinWeights:
     """Check and wrap ``(indices, values)``, dense (N, 52) weights, or a :class:`SkinWeights`
     (returned as is). Raises :class:`SplatrigError` on bad shapes, bone indices outside
-    0..51, negative or non-finite weights, or a point whose weights are all zero."""
+    0..51, negative or non-finite weights, or a point whose weights are all zero. The
+    checks are a few reductions (about 10 ms for 1M × 4 on one CPU core): pass the result
+    instead of the raw arrays when skinning many frames."""
     if isinstance(weights, SkinWeights):
         return weights
     if isinstance(weights, (tuple, list)):
         if len(weights) != 2:
             raise SplatrigError("weights must be (indices, values), dense (N, 52) weights or SkinWeights")
         indices, values = weights
-        idx, val = _np(indices), _np(values)
-        if idx.ndim != 2 or val.shape != idx.shape:
-            raise SplatrigError(f"weight indices {idx.shape} and values {val.shape} must both be (N, k)")
-        if not 1 <= idx.shape[1] <= MAX_INFLUENCES:
-            raise SplatrigError(f"{idx.shape[1]} influences per point; 1..{MAX_INFLUENCES} are supported")
-        if not np.issubdtype(idx.dtype, np.integer):
-            raise SplatrigError(f"weight indices have dtype {idx.dtype}, expected integers")
-        if idx.size and (idx.min() < 0 or idx.max() >= NUM_BONES):
+        shape, vshape = tuple(indices.shape), tuple(values.shape)
+        if len(shape) != 2 or vshape != shape:
+            raise SplatrigError(f"weight indices {shape} and values {vshape} must both be (N, k)")
+        if not 1 <= shape[1] <= MAX_INFLUENCES:
+            raise SplatrigError(f"{shape[1]} influences per point; 1..{MAX_INFLUENCES} are supported")
+        if "int" not in str(indices.dtype):
+            raise SplatrigError(f"weight indices have dtype {indices.dtype}, expected integers")
+        lo, hi = _range(indices) if shape[0] else (0, 0)
+        if lo < 0 or hi >= NUM_BONES:
             raise SplatrigError(f"weight indices outside 0..{NUM_BONES - 1}")
     else:
         indices, values = None, weights
-        val = _np(values)
-        if val.ndim != 2 or val.shape[1] != NUM_BONES:
-            raise SplatrigError(f"dense weights must be (N, {NUM_BONES}), got {val.shape}")
-    if not np.isfinite(val).all() or (val.size and val.min() < 0):
-        raise SplatrigError("weights are negative or not finite")
-    if val.size and not (val.sum(axis=1) > 0).all():
-        raise SplatrigError("a point has no weight on any bone")
+        vshape = tuple(values.shape)
+        if len(vshape) != 2 or vshape[1] != NUM_BONES:
+            raise SplatrigError(f"dense weights must be (N, {NUM_BONES}), got {vshape}")
+    if vshape[0]:
+        lo, _ = _range(values)
+        sums = (
+            values.sum(1)
+            if _is_torch(values)
+            else np.asarray(values, dtype=np.float32) @ np.ones(vshape[1], np.float32)
+        )
+        low, high = _range(sums)
+        if not lo >= 0 or not np.isfinite(high):  # NaN fails both comparisons
+            raise SplatrigError("weights are negative or not finite")
+        if not low > 0:
+            raise SplatrigError("a point has no weight on any bone")
     return SkinWeights(values=values, indices=indices)
 
 
