@@ -619,7 +619,8 @@ def dqs_tables(transforms: np.ndarray, tol: float = 1e-3) -> tuple[np.ndarray, n
     return real, dual, s.astype(np.float32)
 
 
-def _is_torch(x: Any) -> bool:
+def is_torch(x: Any) -> bool:
+    """Whether ``x`` is a torch tensor (without importing torch)."""
     return type(x).__module__.startswith("torch")
 
 
@@ -628,7 +629,7 @@ def as_warp(x: Any, dtype: Any, device: str, writable: bool = False) -> wp.array
     already float32 (int32 for ``wp.int32``), C-contiguous and on that device; otherwise
     one converted copy, which ``writable`` (an output) refuses with ``ValueError``."""
     integer = dtype is wp.int32  # every other array of these kernels is float32-based
-    if _is_torch(x):
+    if is_torch(x):
         import torch
 
         y = x.detach().to(device=device, dtype=torch.int32 if integer else torch.float32).contiguous()

@@ -33,9 +33,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import warp as wp
 
 from .errors import SplatrigError
 from .gaussians import Gaussians
+from .kernels import skinning as kernels
+from .kernels.skinning import is_torch
 from .skeleton import NUM_BONES
 
 METHODS = ("dqs", "lbs")
@@ -44,12 +47,8 @@ MAX_INFLUENCES = 8
 Array = Any  # numpy.ndarray or torch.Tensor
 
 
-def _is_torch(x: Any) -> bool:
-    return type(x).__module__.startswith("torch")
-
-
 def _np(x: Array) -> np.ndarray:
-    return np.asarray(x.detach().cpu()) if _is_torch(x) else np.asarray(x)
+    return np.asarray(x.detach().cpu()) if is_torch(x) else np.asarray(x)
 
 
 @dataclass(frozen=True)
@@ -108,7 +107,7 @@ def as_weights(weights: Any) -> SkinWeights:
         lo, _ = _range(values)
         sums = (
             values.sum(1)
-            if _is_torch(values)
+            if is_torch(values)
             else np.asarray(values, dtype=np.float32) @ np.ones(vshape[1], np.float32)
         )
         low, high = _range(sums)
@@ -147,14 +146,10 @@ class _Frames:
     """Bone tables and output allocation for one call (numpy/torch, CPU/CUDA)."""
 
     def __init__(self, like: Array, device: str, transforms: Array, method: str):
-        import warp as wp
-
-        from .kernels import skinning as k
-
         if method not in METHODS:
             raise SplatrigError(f"unknown skinning method {method!r}; use one of {METHODS}")
-        self.wp, self.k, self.device, self.method = wp, k, device, method
-        self.torch = _is_torch(like)
+        self.device = device
+        self.torch = is_torch(like)
         self.frames = int(transforms.shape[0])
         try:
             self.cuda = wp.get_device(device).is_cuda
@@ -165,37 +160,35 @@ class _Frames:
             self.stream = wp.stream_from_torch(like.device)
         if method == "dqs":
             try:
-                real, dual, scales = k.dqs_tables(_np(transforms))
+                real, dual, scales = kernels.dqs_tables(_np(transforms))
             except ValueError as e:
                 raise SplatrigError(
                     f"{e}; dual-quaternion skinning needs rigid bones, use method='lbs'"
                 ) from None
             self.has_scale = int(np.abs(scales - 1.0).max(initial=0.0) > 1e-6)
             self.tables = [
-                k.as_warp(real, wp.quat, device),
-                k.as_warp(dual, wp.quat, device),
-                k.as_warp(scales, wp.float32, device),
+                kernels.as_warp(real, wp.quat, device),
+                kernels.as_warp(dual, wp.quat, device),
+                kernels.as_warp(scales, wp.float32, device),
                 self.has_scale,
             ]
         else:
             self.has_scale = 0
-            self.tables = [k.as_warp(transforms, wp.mat44, device)]
+            self.tables = [kernels.as_warp(transforms, wp.mat44, device)]
 
     def weights(self, w: SkinWeights) -> list:
-        wp, k = self.wp, self.k
-        values = k.as_warp(w.values, wp.float32, self.device)
+        values = kernels.as_warp(w.values, wp.float32, self.device)
         if w.dense:
-            return [k.placeholder(wp.int32, 2, self.device), values, 1]
-        return [k.as_warp(w.indices, wp.int32, self.device), values, 0]
+            return [kernels.placeholder(wp.int32, 2, self.device), values, 1]
+        return [kernels.as_warp(w.indices, wp.int32, self.device), values, 0]
 
     def output(self, given: Array | None, shape: tuple[int, ...], dtype: Any, name: str):
         """(user array, Warp view): ``given`` checked and shared, else freshly allocated."""
-        wp = self.wp
         if given is not None:
             if tuple(given.shape) != shape:
                 raise SplatrigError(f"out.{name} has shape {tuple(given.shape)}, expected {shape}")
             try:
-                return given, self.k.as_warp(given, dtype, self.device, writable=True)
+                return given, kernels.as_warp(given, dtype, self.device, writable=True)
             except ValueError as e:
                 raise SplatrigError(f"out.{name}: {e}") from None
         if self.torch:
@@ -260,7 +253,7 @@ def skin_frames(
         raise SplatrigError(f"sh_rest has {sh_rest.shape[1]} coefficients per channel; 3, 8 or 15 expected")
     transforms = _check_transforms(transforms)
     ctx = _Frames(means, device, transforms, method)
-    wp, k, f = ctx.wp, ctx.k, ctx.frames
+    f = ctx.frames
     needs_scales = method == "lbs" or ctx.has_scale
     if needs_scales and (log_scales is None or tuple(log_scales.shape) != (n, 3)):
         raise SplatrigError(f"log_scales (N, 3) are needed for {method} with these transforms")
@@ -269,25 +262,27 @@ def skin_frames(
     o_rot = ctx.output(out.rotations, (f, n, 4), wp.vec4, "rotations")
     o_ls = ctx.output(out.log_scales, (f, n, 3), wp.vec3, "log_scales") if needs_scales else None
     o_sh = ctx.output(out.sh_rest, (f, n, int(sh_rest.shape[1]), 3), wp.vec3, "sh_rest") if degree else None
-    dummy3 = k.placeholder(wp.vec3, 1, device)
-    dummy3_2 = k.placeholder(wp.vec3, 2, device)
-    src = [k.as_warp(means, wp.vec3, device), k.as_warp(rotations, wp.vec4, device)]
-    ls_in = k.as_warp(log_scales, wp.vec3, device) if needs_scales else dummy3
+    dummy3 = kernels.placeholder(wp.vec3, 1, device)
+    dummy3_2 = kernels.placeholder(wp.vec3, 2, device)
+    src = [kernels.as_warp(means, wp.vec3, device), kernels.as_warp(rotations, wp.vec4, device)]
+    ls_in = kernels.as_warp(log_scales, wp.vec3, device) if needs_scales else dummy3
     ls_out = o_ls[1] if o_ls else dummy3_2
     if method == "dqs":
         head = [*ctx.weights(w), *ctx.tables, *src, ls_in]
         if degree:
-            sh = [k.as_warp(sh_rest, wp.vec3, device), degree, *k.sh_constants()]
-            kernel, args = k.dqs_splats_sh, [*head, *sh, o_means[1], o_rot[1], ls_out, o_sh[1]]
+            sh = [kernels.as_warp(sh_rest, wp.vec3, device), degree, *kernels.sh_constants()]
+            kernel, args = kernels.dqs_splats_sh, [*head, *sh, o_means[1], o_rot[1], ls_out, o_sh[1]]
         else:
-            kernel, args = k.dqs_splats, [*head, o_means[1], o_rot[1], ls_out]
+            kernel, args = kernels.dqs_splats, [*head, o_means[1], o_rot[1], ls_out]
     else:
-        sh_in = k.as_warp(sh_rest, wp.vec3, device) if degree else k.placeholder(wp.vec3, 2, device)
-        sh_out = o_sh[1] if degree else k.placeholder(wp.vec3, 3, device)
-        kernel = k.lbs_splats
-        args = [*ctx.weights(w), *ctx.tables, *src, ls_in, sh_in, degree, *k.sh_constants()]
+        sh_in = (
+            kernels.as_warp(sh_rest, wp.vec3, device) if degree else kernels.placeholder(wp.vec3, 2, device)
+        )
+        sh_out = o_sh[1] if degree else kernels.placeholder(wp.vec3, 3, device)
+        kernel = kernels.lbs_splats
+        args = [*ctx.weights(w), *ctx.tables, *src, ls_in, sh_in, degree, *kernels.sh_constants()]
         args += [o_means[1], o_rot[1], ls_out, sh_out]
-    k.launch(kernel, n, f, args, device, frames_per_thread=frames_per_thread, stream=ctx.stream)
+    kernels.launch(kernel, n, f, args, device, frames_per_thread=frames_per_thread, stream=ctx.stream)
     return SkinnedFrames(*ctx.finish([o_means, o_rot, o_ls, o_sh]))
 
 
@@ -369,14 +364,14 @@ def skin_points(
     if normals is not None and tuple(normals.shape) != (n, 3):
         raise SplatrigError(f"normals must be {(n, 3)}, got {tuple(normals.shape)}")
     ctx = _Frames(points, device, transforms, method)
-    wp, k, f = ctx.wp, ctx.k, ctx.frames
+    f = ctx.frames
     o_p = ctx.output(None, (f, n, 3), wp.vec3, "points")
     o_n = ctx.output(None, (f, n, 3), wp.vec3, "normals") if normals is not None else None
-    pts = k.as_warp(points, wp.vec3, device)
-    nrm = pts if normals is None else k.as_warp(normals, wp.vec3, device)
-    kernel = k.dqs_points if method == "dqs" else k.lbs_points
+    pts = kernels.as_warp(points, wp.vec3, device)
+    nrm = pts if normals is None else kernels.as_warp(normals, wp.vec3, device)
+    kernel = kernels.dqs_points if method == "dqs" else kernels.lbs_points
     args = [*ctx.weights(w), *ctx.tables, pts, nrm, int(normals is not None), o_p[1], (o_n or o_p)[1]]
-    k.launch(kernel, n, f, args, device, stream=ctx.stream)
+    kernels.launch(kernel, n, f, args, device, stream=ctx.stream)
     p_out, n_out = ctx.finish([o_p, o_n])
     if single:
         p_out = p_out[0]
