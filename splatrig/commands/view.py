@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--colour", choices=("own", "weight", "dominant"), help="start with this colouring")
     p.add_argument("--pose", choices=("input", "rest", "animated"), help="start in this pose")
     p.add_argument("--frame", type=int, default=0, help="start at this clip frame")
+    p.add_argument("--opacity", type=float, help="start with this opacity (0.05..1; default 0.25 with a rig)")
     p.add_argument("--out", default="frames", help="folder the 'export frames' button writes to")
     p.add_argument("--screenshot", metavar="PNG", help="save a headless-Chromium screenshot and exit")
     p.add_argument("--size", default="1280x720", help="screenshot size WxH")
@@ -135,6 +136,8 @@ def run(args: argparse.Namespace) -> int:
         viewer.set_pose({"input": INPUT, "rest": REST, "animated": ANIMATED}[args.pose])
     if frames is not None:
         viewer.gui_frame.value = min(max(args.frame, 0), len(frames) - 1)
+    if args.opacity is not None:
+        viewer.gui_opacity.value = min(max(args.opacity, 0.05), 1.0)
     if args.screenshot:
         return _screenshot(viewer, args)
     print(f"splatrig view: open {viewer.url} in a browser (Ctrl-C to stop)", flush=True)
