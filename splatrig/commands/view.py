@@ -23,15 +23,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--colour", choices=("own", "weight", "dominant"), help="start with this colouring")
     p.add_argument("--pose", choices=("input", "rest", "animated"), help="start in this pose")
     p.add_argument("--frame", type=int, default=0, help="start at this clip frame")
-    p.add_argument("--opacity", type=float, help="start with this opacity (0.05..1; default 0.25 with a rig)")
+    p.add_argument(
+        "--opacity", type=float, help="start with this opacity, 0.05..1 (see-through by default with a rig)"
+    )
     p.add_argument("--out", default="frames", help="folder the 'export frames' button writes to")
     p.add_argument("--screenshot", metavar="PNG", help="save a headless-Chromium screenshot and exit")
     p.add_argument("--size", default="1280x720", help="screenshot size WxH")
 
 
 def default_rig_path(input_path: Path) -> Path:
-    """``char.ply`` -> ``char.rig.safetensors`` beside it."""
-    return input_path.with_name(input_path.stem + ".rig.safetensors")
+    """``char.ply`` -> ``char.rig.safetensors`` beside it (as ``splatrig animate`` looks for it)."""
+    from .animate import RIG_SUFFIX
+
+    return input_path.with_name(input_path.stem + RIG_SUFFIX)
 
 
 def character_of(loaded, device: str):
