@@ -290,10 +290,14 @@ def bench_device(device: str, data: dict, frames: int, samples: int, compile_tor
     show("device copy of 88 B/splat (memory-bound floor)", clock(lambda: dst.copy_(buf), per))
 
     one = res[next(k for k in res if k.startswith("warp DQS SH0, 1 frame/launch") and k.endswith(label))]
-    print("  ratios (warp DQS SH0 1 frame/launch" + label + " is 1x):")
+    print(f"  speed-up of 'warp DQS SH0, 1 frame/launch{label}' over (> 1: Warp is faster):")
     for name, ms in res.items():
-        if name.startswith("torch") or name.startswith("device copy") or "frames/launch" in name:
-            print(f"    {name:<50s} {ms / one:8.2f}x")
+        if name.startswith("torch") or name.startswith("device copy"):
+            print(f"    {name:<58s} {ms / one:8.2f}x")
+    print("  per-frame time of batched launches relative to one frame per launch (< 1: batching is faster):")
+    for name, ms in res.items():
+        if "frames/launch" in name and name.endswith(label):
+            print(f"    {name:<58s} {ms / one:8.2f}")
     return res
 
 
