@@ -64,7 +64,7 @@ def _sparse(weights):
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("k", [1, 4, 8, "dense"])
 def test_dqs_matches_reference(device, k):
-    rng = np.random.default_rng(hash(str(k)) % 1000)
+    rng = np.random.default_rng({1: 1, 4: 4, 8: 8, "dense": 52}[k])
     g = _splats(rng, 600)
     w = _weights(rng, 600, k)
     t = _transforms(rng, 3)
