@@ -1,6 +1,7 @@
 """Skinning speed: Warp kernels against torch baselines, all on the same device in one run.
 
-1,048,576 splats, 52 bones, k = 4 random influences, SH degree 0 and 3. Per device it
+1,048,576 splats, 52 bones, k = 4 random influences (sorted by weight, as in rig files),
+SH degree 0 and 3. Per device it
 prints milliseconds per frame (median over samples after warm-up) for
 
 * Warp DQS (means + rotations), one frame per launch and F frames per launch;
@@ -46,6 +47,8 @@ def inputs(n: int, k: int, frames: int, seed: int = 0) -> dict[str, np.ndarray]:
     idx = idx[rng.integers(0, 1024, n)].astype(np.int32)
     val = rng.random((n, k)).astype(np.float32)
     val /= val.sum(1, keepdims=True)
+    order = np.argsort(-val, axis=1, kind="stable")  # rig files store top-k sorted, descending
+    idx, val = np.take_along_axis(idx, order, 1), np.take_along_axis(val, order, 1)
     dense = np.zeros((n, NUM_BONES), np.float32)
     np.put_along_axis(dense, idx.astype(np.int64), val, axis=1)
     return {

@@ -101,6 +101,9 @@ def dqs_blend_sparse(
     i: int,
 ) -> wp.transform:
     k = values.shape[1]
+    # Top-k weights usually come sorted (rig files, torch.topk): guess the pivot is column 0
+    # and load it while the scan runs; reload only when the guess was wrong.
+    qp = real[f, indices[i, 0]]
     pivot = int(0)  # noqa: UP018 (a Warp mutable local)
     wmax = float(-1.0)  # noqa: UP018 (a Warp mutable local)
     for j in range(MAX_INFLUENCES):
@@ -109,7 +112,8 @@ def dqs_blend_sparse(
             if w > wmax:
                 wmax = w
                 pivot = j
-    qp = real[f, indices[i, pivot]]
+    if pivot != 0:
+        qp = real[f, indices[i, pivot]]
     br = wp.quat(0.0, 0.0, 0.0, 0.0)
     bd = wp.quat(0.0, 0.0, 0.0, 0.0)
     for j in range(MAX_INFLUENCES):
