@@ -38,6 +38,7 @@ import warp as wp
 
 from splatrig.conventions import wxyz_to_xyzw
 from splatrig.quaternion import dual_from_matrix
+from splatrig.rigfile import MAX_INFLUENCES  # sparse loops below are unrolled to it and masked
 from splatrig.sh import SAMPLE_DIRS, SAMPLE_INV
 
 wp.set_module_options({"enable_backward": False})
@@ -55,7 +56,6 @@ SH_DIRS2 = mat53(*SAMPLE_DIRS[2].astype(np.float32).ravel())
 SH_DIRS3 = mat73(*SAMPLE_DIRS[3].astype(np.float32).ravel())
 SH_INV2_T = mat55(*SAMPLE_INV[2].T.astype(np.float32).ravel())
 SH_INV3_T = mat77(*SAMPLE_INV[3].T.astype(np.float32).ravel())
-SH_C1 = 0.4886025119029199
 
 
 # ---------------------------------------------------------------------------------------
@@ -73,9 +73,6 @@ def load_wxyz(v: wp.vec4) -> wp.quat:
 def store_wxyz(q: wp.quat) -> wp.vec4:
     """Warp's ``wp.quat`` -> w,x,y,z for memory."""
     return wp.vec4(q[3], q[0], q[1], q[2])
-
-
-MAX_INFLUENCES = 8  # sparse weights: k <= 8 (the loops below are unrolled to 8 and masked)
 
 
 @wp.func

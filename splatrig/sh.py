@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gaussians import SH_C0
+from .gaussians import SH_C0, SH_REST_PER_DEGREE
 
 SH_C1 = 0.4886025119029199
 SH_C2 = (
@@ -50,12 +50,12 @@ P1 = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
 
 def num_rest(degree: int) -> int:
     """Number K of higher-order coefficients per channel for an SH degree 0..3."""
-    return (degree + 1) ** 2 - 1
+    return SH_REST_PER_DEGREE[degree]
 
 
 def degree_of(num_rest_coeffs: int) -> int:
-    """SH degree for K = 0, 3, 8 or 15 higher-order coefficients."""
-    return {0: 0, 3: 1, 8: 2, 15: 3}[num_rest_coeffs]
+    """SH degree for K = 0, 3, 8 or 15 higher-order coefficients (KeyError otherwise)."""
+    return {k: d for d, k in SH_REST_PER_DEGREE.items()}[num_rest_coeffs]
 
 
 def band_basis(dirs: np.ndarray, band: int) -> np.ndarray:

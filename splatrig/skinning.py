@@ -39,10 +39,11 @@ from .errors import SplatrigError
 from .gaussians import Gaussians
 from .kernels import skinning as kernels
 from .kernels.skinning import is_torch
+from .rigfile import MAX_INFLUENCES
+from .sh import degree_of
 from .skeleton import NUM_BONES
 
 METHODS = ("dqs", "lbs")
-MAX_INFLUENCES = 8
 
 Array = Any  # numpy.ndarray or torch.Tensor
 
@@ -248,9 +249,12 @@ def skin_frames(
         )
     if sh_rest is not None and (sh_rest.ndim != 3 or sh_rest.shape[0] != n or sh_rest.shape[2] != 3):
         raise SplatrigError(f"sh_rest must be (N, K, 3), got {tuple(sh_rest.shape)}")
-    degree = 0 if sh_rest is None else {0: 0, 3: 1, 8: 2, 15: 3}.get(int(sh_rest.shape[1]), -1)
-    if degree < 0:
-        raise SplatrigError(f"sh_rest has {sh_rest.shape[1]} coefficients per channel; 3, 8 or 15 expected")
+    try:
+        degree = 0 if sh_rest is None else degree_of(int(sh_rest.shape[1]))
+    except KeyError:
+        raise SplatrigError(
+            f"sh_rest has {sh_rest.shape[1]} coefficients per channel; 3, 8 or 15 expected"
+        ) from None
     transforms = _check_transforms(transforms)
     ctx = _Frames(means, device, transforms, method)
     f = ctx.frames
