@@ -224,3 +224,26 @@ def test_shipped_weights_load_and_rig():
     assert DEFAULT_WEIGHTS.stat().st_size <= 40 << 20
     model, notes = load_weights(DEFAULT_WEIGHTS)
     assert sum(p.numel() for p in model.parameters()) > 1e6 and "step" in notes
+
+
+def test_rig_command_batches_past_failures(tmp_path, tiny_model, capsules):
+    from splatrig.cli import main
+    from splatrig.gaussians import Gaussians, save_ply
+    from splatrig.rigfile import load_rig
+
+    weights = tmp_path / "w.safetensors"
+    save_weights(tiny_model, weights)
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    save_ply(Gaussians.from_arrays(capsules["points"][0].numpy()), inputs / "good.ply")
+    save_ply(Gaussians.from_arrays(capsules["points"][0].numpy()[:5]), inputs / "tiny.ply")
+    (inputs / "broken.obj").write_text("not a mesh")
+    out = tmp_path / "rigs"
+    code = main(
+        ["rig", str(inputs), "-o", str(out), "--weights", str(weights), "--rest-out", str(tmp_path / "rest")]
+    )
+    assert code == 1  # two of three failed, the batch went on
+    rig = load_rig(out / "good.rig.safetensors")
+    assert rig.num_points == len(capsules["points"][0])
+    assert (tmp_path / "rest" / "good_rest.ply").exists()
+    assert not (out / "tiny.rig.safetensors").exists() and not (out / "broken.rig.safetensors").exists()

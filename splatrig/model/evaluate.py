@@ -81,6 +81,24 @@ def evaluate(
     return rows
 
 
+def stage_metrics(
+    rigger: Rigger, generator, n: int, num_points: int = 8192, seed: int = HELD_OUT_SEED
+) -> dict:
+    """The fine stage alone, fed the *true* working frame and a true-hand sample (the
+    training curve's metrics, on held-out characters), plus the coarse frame error."""
+    from .targets import make_targets
+    from .train import evaluate as evaluate_batch
+
+    cfg = rigger.model.cfg
+    rows = []
+    for i in range(0, n, 8):
+        s = generator.sample(min(8, n - i), num_points, seed=seed + i)
+        t = make_targets(s, cfg.coarse.num_points, cfg.fine.num_points)
+        with rigger.amp:
+            rows.append(evaluate_batch(rigger.model, t))
+    return {k: float(torch.cat([r[k] for r in rows]).float().mean()) for k in rows[0]}
+
+
 def summarise(rows: list[dict]) -> dict[str, dict[str, float]]:
     """Mean metrics over all rows and over the subsets (posed, rest-pose, clothed, stylised)."""
     groups = {
@@ -108,6 +126,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--splat-normals", action="store_true")
     p.add_argument("--csv", default=None, help="write the per-character rows here")
+    p.add_argument("--stages", action="store_true", help="also score the fine stage in the true frame")
     args = p.parse_args(argv)
     from ..factory.generator import TorchGenerator
 
@@ -123,6 +142,9 @@ def main(argv: list[str] | None = None) -> None:
             w.writerows(rows)
     for name, m in summarise(rows).items():
         print(f"{name:12s} " + " ".join(f"{k}={v:.4g}" for k, v in m.items()), flush=True)
+    if args.stages:
+        m = stage_metrics(rigger, gen, args.n)
+        print("fine stage in the true frame: " + " ".join(f"{k}={v:.4g}" for k, v in m.items()), flush=True)
 
 
 if __name__ == "__main__":
