@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -31,6 +32,7 @@ from .geometry import (
     orient_normals,
     pca_frame,
     rotation_from_6d,
+    segment_features,
 )
 from .network import ROT6D, BoneOutputs, RigModel
 from .postprocess import postprocess
@@ -41,6 +43,21 @@ if TYPE_CHECKING:
     from ..mesh import Mesh
 
 MAX_SHAPE_POINTS = 32768
+
+
+def _axis_turns() -> torch.Tensor:
+    """(24, 3, 3) the proper rotations that permute and flip the coordinate axes."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            r = torch.zeros(3, 3)
+            r[range(3), perm] = torch.tensor(signs)
+            if torch.det(r) > 0:
+                out.append(r)
+    return torch.stack(out)
+
+
+AXIS_TURNS = _axis_turns()
 QUERY_CHUNK = 32768
 
 
@@ -91,23 +108,42 @@ class Rigger:
 
     @torch.no_grad()
     def frame(
-        self, points: torch.Tensor, seed: int = 0
+        self, points: torch.Tensor, seed: int = 0, search: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Coarse stage on (S, 3) shape points.
+        """Coarse stage on (S, 3) shape points, checked by the fine stage.
+
+        The coarse frame competes with the 24 axis-aligned turns of the PCA frame
+        (``search``): the fine stage predicts a skeleton in each, and the frame whose
+        skeleton lies closest to the points (mean distance from a point to its nearest bone
+        segment) wins. Every candidate comes from the shape itself, so the result turns
+        with the input (equivariance).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
         """
         gen = torch.Generator(device="cpu").manual_seed(seed)
         centre, scale = centre_and_scale(points[None])
+        order = torch.randperm(points.shape[0], generator=gen).to(points.device)
         n = self.model.cfg.coarse.num_points
-        sub = torch.randperm(points.shape[0], generator=gen)[:n].to(points.device)
-        norm = (points[sub][None] - centre[:, None]) / scale[:, None, None]
+        norm = (points[order[:n]][None] - centre[:, None]) / scale[:, None, None]
         pca = pca_frame(norm)
         with self.amp:
             heads_p, rot = self.model.coarse(norm @ pca)
         m = rot[0] @ pca[0].transpose(0, 1)
-        return centre[0], scale[0], m, heads_p[0] @ rot[0].transpose(0, 1)
+        rough = heads_p[0] @ rot[0].transpose(0, 1)
+        if not search:
+            return centre[0], scale[0], m, rough
+        cands = torch.cat([m[None], AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)])  # (25, 3, 3)
+        sample = (points[order[: self.model.cfg.fine.num_points]] - centre) / scale
+        x = sample[None] @ cands.transpose(1, 2)  # (25, n, 3)
+        with self.amp:
+            out = self.model.fine(x, None)[2].float()
+        bones = BoneOutputs.from_raw(out)
+        dist = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3]
+        best = int(dist.amin(-1).mean(-1).argmin())
+        if best == 0:
+            return centre[0], scale[0], m, rough
+        return centre[0], scale[0], cands[best], bones.posed_heads[best]
 
     @torch.no_grad()
     def fine(
@@ -155,9 +191,14 @@ class Rigger:
 
     @torch.no_grad()
     def rig_points(
-        self, shape: ShapeInput, seed: int = 0, refine: int = 1, chunk: int = QUERY_CHUNK
+        self,
+        shape: ShapeInput,
+        seed: int = 0,
+        refine: int = 1,
+        chunk: int = QUERY_CHUNK,
+        search: bool = True,
     ) -> Prediction:
-        """Rig one shape; deterministic for a given ``seed``."""
+        """Rig one shape; deterministic for a given ``seed``. ``search``: see :meth:`frame`."""
         dev = self.device
         pts = _tensor(shape.points, dev)
         nrm = _tensor(shape.normals, dev)
@@ -166,7 +207,7 @@ class Rigger:
                 :MAX_SHAPE_POINTS
             ]
             pts, nrm = pts[keep.to(dev)], None if nrm is None else nrm[keep.to(dev)]
-        centre, scale, m, rough = self.frame(pts, seed)
+        centre, scale, m, rough = self.frame(pts, seed, search)
 
         def to_w(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
             return ((x - centre) / scale) @ rot.transpose(0, 1)
