@@ -37,6 +37,8 @@ from .skeleton import BONE_NAMES, NUM_BONES, PARENTS
 FORMAT = "splatrig-rig"
 VERSION = 1
 MAX_INFLUENCES = 8
+#: The tensors of a rig file, named as the Rig fields that hold them.
+TENSORS = ("heads", "tails", "pose_to_rest", "weight_indices", "weight_values", "canonical_from_input")
 
 
 def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -120,12 +122,8 @@ def save_rig(rig: Rig, path: str | os.PathLike) -> None:
 
     rig.validate(path)
     tensors = {
-        "heads": np.ascontiguousarray(rig.heads, dtype=np.float32),
-        "tails": np.ascontiguousarray(rig.tails, dtype=np.float32),
-        "pose_to_rest": np.ascontiguousarray(rig.pose_to_rest, dtype=np.float32),
-        "weight_indices": np.ascontiguousarray(rig.weight_indices, dtype=np.int32),
-        "weight_values": np.ascontiguousarray(rig.weight_values, dtype=np.float32),
-        "canonical_from_input": np.ascontiguousarray(rig.canonical_from_input, dtype=np.float32),
+        k: np.ascontiguousarray(getattr(rig, k), dtype=np.int32 if k == "weight_indices" else np.float32)
+        for k in TENSORS
     }
     meta = {
         "format": FORMAT,
@@ -160,29 +158,12 @@ def load_rig(path: str | os.PathLike) -> Rig:
         raise SplatrigError(f"rig metadata is missing or broken ({e})", path) from None
     if names != list(BONE_NAMES) or parents != PARENTS.tolist():
         raise SplatrigError("rig bones are not the Mixamo-52 skeleton in splatrig's order", path)
-    missing = {
-        "heads",
-        "tails",
-        "pose_to_rest",
-        "weight_indices",
-        "weight_values",
-        "canonical_from_input",
-    } - set(tensors)
+    missing = set(TENSORS) - set(tensors)
     if missing:
         raise SplatrigError(f"rig lacks tensors {sorted(missing)}", path)
     try:
         return Rig(
-            **{
-                k: tensors[k]
-                for k in (
-                    "heads",
-                    "tails",
-                    "pose_to_rest",
-                    "weight_indices",
-                    "weight_values",
-                    "canonical_from_input",
-                )
-            },
+            **{k: tensors[k] for k in TENSORS},
             units=meta.get("units", "unknown"),
             up_axis=meta.get("up_axis", "unknown"),
             source=meta.get("source", ""),
