@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> None:
         lr = lr_at(state["seconds"] / budget, args.lr, args.warmup)
         for g in opt.param_groups:
             g["lr"] = lr
-        if state["step"] % args.reuse == 0:
+        if batch is None or state["step"] % args.reuse == 0:
             batch = gen.sample(args.batch, args.pool, seed=state["step"] * world + rank, **variety)
         t = make_targets(batch, nc, nf, TRAIN_AUGMENT, num_uniform=uniform)
         with amp:
