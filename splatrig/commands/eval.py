@@ -13,7 +13,7 @@ DEFAULT_OUT = Path("benchmarks") / "results" / "eval_real.md"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..evaluation.harness import METHODS
+    from ..evaluation import METHODS
 
     p.add_argument("--characters", default=str(DEFAULT_CHARACTERS), metavar="DIR", help="folder of .glb/.vrm")
     p.add_argument(
@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ..atomic import atomic_path
     from ..errors import SplatrigError
-    from ..evaluation.harness import METHODS, evaluate, find_characters, markdown_report
+    from ..evaluation import METHODS
+    from ..evaluation.harness import evaluate, find_characters, markdown_report
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     unknown = sorted(set(methods) - set(METHODS))

@@ -6,3 +6,6 @@ schemes and manual maps -> Mixamo-52), :mod:`.cases` (ground-truth test cases),
 motion), :mod:`.scoring` (all metrics for one prediction), :mod:`.baselines` (nearest
 bone, libigl harmonic, Blender automatic weights), :mod:`.harness` (tables).
 """
+
+#: Methods a table can score, in column order (here so the CLI lists them without scipy).
+METHODS = ("ours", "nearest", "harmonic", "blender", "truth")

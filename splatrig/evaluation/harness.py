@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SplatrigError
+from . import METHODS
 from .baselines import BaselineUnavailable, blender_weights, harmonic_weights, nearest_bone_weights
 from .cases import Case, animation_frames, bind_case, character_truth, posed_case, splat_case
 from .gltf_skin import load_skinned
 from .scoring import Prediction, score
 
 CHARACTER_SUFFIXES = (".glb", ".gltf", ".vrm")
-METHODS = ("ours", "nearest", "harmonic", "blender", "truth")
 #: Case kinds in table order (see :mod:`.cases`).
 KINDS = ("bind", "posed", "splats", "posed_splats")
 NEEDS_MESH = "needs a mesh"
