@@ -45,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     except SplatrigError as e:
         print(f"splatrig {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like: not an error
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"splatrig {args.command}: interrupted", file=sys.stderr)
         return 130
