@@ -31,6 +31,7 @@ import warp as wp
 from splatrig.kernels import skinning as K
 
 from splatrig import quaternion as Q
+from splatrig.factory.dualquat import quaternion_multiply as quat_mul
 from splatrig.skeleton import NUM_BONES
 from splatrig.skinning import SkinnedFrames, as_weights, skin_frames
 
@@ -106,20 +107,6 @@ class Clock:
         finally:
             graph = wp.capture_end(stream=stream)
         return lambda: wp.capture_launch(graph, stream=stream)
-
-
-def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
 
 
 def torch_sparse_dqs(idx, w, real, dual, means, quats):
