@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--weights", help="network weights (default: the shipped ones)")
     p.add_argument("--seed", type=int, default=0, help="point-sampling seed (rigs are reproducible)")
+    p.add_argument(
+        "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"
+    )
 
 
 def expand(inputs: list[str]) -> list[Path]:
@@ -82,7 +85,12 @@ def run(args: argparse.Namespace) -> int:
             if src.resolve() in {rig_path.resolve(), rest_path and rest_path.resolve()}:
                 raise SplatrigError("refusing to overwrite the input with an output", src)
             rig, rest = splatrig.rig(
-                src, device=args.device, weights=args.weights, seed=args.seed, rest=rest_path is not None
+                src,
+                device=args.device,
+                weights=args.weights,
+                seed=args.seed,
+                rest=rest_path is not None,
+                check_humanoid=not args.no_humanoid_check,
             )
             save_rig(rig, rig_path)
             if rest_path is not None:

@@ -75,7 +75,8 @@ def _ours(case: Case, weights: str | Path | None = None) -> Prediction:
         normals = trimesh.Trimesh(case.points, case.faces, process=False).vertex_normals
         target = Mesh(case.points.astype(np.float32), case.faces, normals.astype(np.float32))
     try:
-        rigged, _ = rig_fn(target, rest=False, weights=weights)
+        # Every case is a humanoid by construction: score the rig, never the refusal.
+        rigged, _ = rig_fn(target, rest=False, weights=weights, check_humanoid=False)
     except (SplatrigError, FileNotFoundError, RuntimeError) as e:
         raise BaselineUnavailable(f"splatrig.rig failed ({e})") from None
     return Prediction.from_rig(rigged)

@@ -34,6 +34,7 @@ from .geometry import (
     rotation_from_6d,
     segment_features,
 )
+from .humanoid import require_humanoid
 from .network import ROT6D, BoneOutputs, RigModel
 from .postprocess import postprocess
 from .targets import HANDS
@@ -297,6 +298,7 @@ def rig(
     weights: str | os.PathLike | None = None,
     seed: int = 0,
     rest: bool = True,
+    check_humanoid: bool = True,
 ) -> tuple[Rig, Gaussians | Mesh | None]:
     """Rig a humanoid splat set or mesh: ``rig, rest = splatrig.rig("character.ply")``.
 
@@ -308,6 +310,8 @@ def rig(
         seed: fixes the point sampling, so a rig is reproducible.
         rest: also return the input moved into the canonical T-pose rest (dual-quaternion
             skinning by ``rig.pose_to_rest``); ``False`` returns None instead.
+        check_humanoid: refuse (:class:`SplatrigError`, with the reason) an input whose
+            predicted skeleton does not sit in it as in a humanoid (:mod:`.humanoid`).
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
@@ -330,6 +334,8 @@ def rig(
         _rigger(None if weights is None else os.fspath(weights), str(device)).rig_points(shape, seed=seed).rig
     )
     rigged.source = path or getattr(source, "path", "") or ""
+    if check_humanoid:
+        require_humanoid(shape.points, rigged, rigged.source or None)
     if not rest:
         return rigged, None
     from .. import skinning
