@@ -16,6 +16,7 @@ import argparse
 import csv
 import importlib.util
 import os
+import resource
 import time
 
 import numpy as np
@@ -83,7 +84,12 @@ def main() -> None:
             row["rest_s"] = round(time.perf_counter() - t0, 4)
         rows.append(row)
         best = f"rig {row['rig_s']:.3f} s (best of {len(times)})"
-        print(f"{n:>9,d} splats: {best}, rest-pose skinning {row['rest_s']} s", flush=True)
+        row["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+        print(
+            f"{n:>9,d} splats: {best}, rest-pose skinning {row['rest_s']} s, "
+            f"peak memory so far {row['peak_rss_mb']:,} MB",
+            flush=True,
+        )
     if args.csv:
         os.makedirs(os.path.dirname(args.csv) or ".", exist_ok=True)
         with open(args.csv, "w", newline="") as f:
