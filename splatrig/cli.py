@@ -23,7 +23,9 @@ def _load(name: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="splatrig", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="splatrig", description="Rig and animate humanoid Gaussian-splat characters and meshes."
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         try:
