@@ -204,6 +204,18 @@ def write_frames(
     return paths
 
 
+def _prepare(
+    rig: Rig, clip: Clip, start: int, stop: int | None, stride: int, fps: float | None, output_frame: str
+):
+    """The selected frames of ``clip``, their (F, 52, 4, 4) transforms and the rig's weights,
+    validated once for every frame (shared by :func:`animate` and :func:`animate_mesh`)."""
+    from .skinning import as_weights
+
+    clip = select_frames(clip, start=start, stop=stop, stride=stride, fps=fps)
+    transforms = frame_transforms(rig, clip, output_frame=output_frame)
+    return clip, transforms, as_weights((rig.weight_indices, rig.weight_values))
+
+
 def animate(
     gaussians: Gaussians,
     rig: Rig,
@@ -240,11 +252,7 @@ def animate(
             f"the rig has weights for {rig.num_points} points but the input has {len(gaussians)} splats",
             rig.source or None,
         )
-    from .skinning import as_weights
-
-    clip = select_frames(clip, start=start, stop=stop, stride=stride, fps=fps)
-    transforms = frame_transforms(rig, clip, output_frame=output_frame)
-    weights = as_weights((rig.weight_indices, rig.weight_values))
+    clip, transforms, weights = _prepare(rig, clip, start, stop, stride, fps, output_frame)
 
     def write(i: int, path: Path) -> None:
         posed = _skin(gaussians, weights, transforms[i], method=method, device=device, rotate_sh=not compact)
@@ -289,7 +297,7 @@ def animate_mesh(
     """
     import trimesh
 
-    from .skinning import as_weights, skin_points
+    from .skinning import skin_points
 
     if len(mesh.vertices) != rig.num_points:
         raise SplatrigError(
@@ -298,9 +306,7 @@ def animate_mesh(
         )
     if file_type not in ("ply", "obj"):
         raise SplatrigError(f"mesh frames are written as 'ply' or 'obj', not {file_type!r}")
-    clip = select_frames(clip, start=start, stop=stop, stride=stride, fps=fps)
-    transforms = frame_transforms(rig, clip, output_frame=output_frame)
-    weights = as_weights((rig.weight_indices, rig.weight_values))
+    clip, transforms, weights = _prepare(rig, clip, start, stop, stride, fps, output_frame)
 
     def write(i: int, path: Path) -> None:
         points, normals = skin_points(
