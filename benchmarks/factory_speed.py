@@ -1,6 +1,6 @@
 """Throughput of the torch character factory: samples/s of 8,192 points, CPU and CUDA.
 
-    python benchmarks/factory_speed.py [--asset PATH] [--batch 64] [--repeats 5]
+    python benchmarks/factory_speed.py [--asset PATH] [--batch 64] [--repeats 5] [--devices cuda]
 
 Builds the asset first when it is missing (needs anny). Prints one line per device.
 """
@@ -36,11 +36,12 @@ def main() -> None:
     ap.add_argument("--cpu-batch", type=int, default=8)
     ap.add_argument("--points", type=int, default=8192)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--devices", nargs="*", default=None, help="default: cpu, and cuda when present")
     args = ap.parse_args()
     if args.asset == str(DEFAULT_ASSET) and not DEFAULT_ASSET.exists():
         build_default_asset()
     torch.set_grad_enabled(False)
-    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    devices = args.devices or ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     for device in devices:
         batch = args.cpu_batch if device == "cpu" else args.batch
         repeats = 2 if device == "cpu" else args.repeats

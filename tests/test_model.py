@@ -13,7 +13,8 @@ from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_n
 from splatrig.model.losses import pose_to_rest_points
 from splatrig.model.network import NetConfig, RigModel, StageConfig
 from splatrig.model.postprocess import densify, postprocess
-from splatrig.model.targets import TRAIN_AUGMENT, make_targets
+from splatrig.model.targets import TRAIN_AUGMENT, Augment, make_targets
+from splatrig.model.train import TrainStep
 from splatrig.model.weights_io import DEFAULT_WEIGHTS, load_weights, save_sharded, save_weights
 from splatrig.rigfile import Rig
 from splatrig.skeleton import BONE_NAMES, NUM_BONES, PARENTS, SIDE
@@ -91,6 +92,46 @@ def test_targets_reproduce_the_rest_pose(capsules):
                 t.coarse_heads @ t.coarse_rotation.transpose(1, 2), t.bones[..., :3], atol=1e-4, rtol=0
             )
     assert (t.height > 2.0).all()  # a body is about 3.5 RMS radii tall
+
+
+def test_pca_flip_keeps_the_coarse_targets_consistent(capsules):
+    """A flipped PCA frame changes what the coarse stage sees, never where the truth is:
+    the coarse target rotation still maps its points and joints onto the working frame."""
+    plain = make_targets(capsules, 256, 1024, generator=torch.Generator().manual_seed(1))
+    flipped = make_targets(
+        capsules, 256, 1024, aug=Augment(pca_flip=1.0), generator=torch.Generator().manual_seed(1)
+    )
+    for t in (plain, flipped):
+        torch.testing.assert_close(
+            t.coarse_heads @ t.coarse_rotation.transpose(1, 2), t.bones[..., :3], atol=1e-4, rtol=0
+        )
+    # Same points in the working frame, 180° apart in the PCA frame.
+    to_w = [t.coarse_points @ t.coarse_rotation.transpose(1, 2) for t in (plain, flipped)]
+    torch.testing.assert_close(to_w[0], to_w[1], atol=1e-4, rtol=0)
+    turn = plain.coarse_rotation.transpose(1, 2) @ flipped.coarse_rotation
+    angle = torch.rad2deg(G.rotation_angle(turn))
+    torch.testing.assert_close(angle, torch.full_like(angle, 180.0), atol=1e-2, rtol=0)
+
+
+@pytest.mark.parametrize("part", ["all", "coarse", "weights"])
+def test_train_step_updates_only_its_part(part, capsules):
+    torch.manual_seed(0)
+    model = RigModel(TINY)
+    step = TrainStep(model, part=part)
+    t = make_targets(capsules, 256, 256, TRAIN_AUGMENT)
+    sum(step(t).values()).backward()
+    # Module of each parameter that got a gradient: "coarse" or "fine.<encoder|bones|weights>".
+    learned = {
+        ".".join(n.split(".")[: 2 if n.startswith("fine.") else 1])
+        for n, q in model.named_parameters()
+        if q.grad is not None and q.grad.abs().sum() > 0
+    }
+    expect = {
+        "all": {"coarse", "fine.encoder", "fine.bones", "fine.weights"},
+        "coarse": {"coarse"},
+        "weights": {"fine.weights"},
+    }[part]
+    assert learned == expect
 
 
 def test_bone_decoder_attends_only_to_ancestors(tiny_model):

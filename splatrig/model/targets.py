@@ -38,10 +38,17 @@ class Augment:
     normal_noise: float = 0.0  # std added to unit normals before renormalising
     normal_flip: float = 0.0  # share of normals flipped
     normal_drop: float = 0.0  # share of samples with all normals removed (zero)
+    pca_flip: float = 0.0  # share of samples whose PCA frame is turned 180° about a random axis
 
 
+#: The proper sign changes of a frame's axes: identity and the 180° turns about each axis.
+_PROPER_SIGNS = torch.tensor([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
+
+
+# The third-moment signs of a near-symmetric shape's PCA axes are a coin toss (an
+# arm-span axis, for instance): pca_flip keeps the coarse stage from trusting them.
 TRAIN_AUGMENT = Augment(
-    frame_noise=0.25, hand_jitter=0.03, normal_noise=0.2, normal_flip=0.1, normal_drop=0.2
+    frame_noise=0.25, hand_jitter=0.03, normal_noise=0.2, normal_flip=0.1, normal_drop=0.2, pca_flip=0.5
 )
 
 
@@ -111,6 +118,10 @@ def make_targets(
     sub = torch.rand(b, u, device=dev, generator=generator).argsort(-1)[:, :num_coarse]
     coarse = gather_points(norm, sub)
     pca = pca_frame(coarse)
+    if aug.pca_flip > 0:
+        turn = torch.randint(1, 4, (b,), device=dev, generator=generator)
+        turn = torch.where(torch.rand(b, device=dev, generator=generator) < aug.pca_flip, turn, 0)
+        pca = pca * _PROPER_SIGNS.to(pca)[turn][:, None, :]
     p2r = sample["pose_to_rest"].float()
     lin = p2r[..., :3, :3]
     bone_scale = torch.det(lin).abs().pow(1.0 / 3.0)  # (B, 52)

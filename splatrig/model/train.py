@@ -8,7 +8,9 @@ or on several with ``torchrun --nproc_per_node=K -m splatrig.model.train ...`` (
 rank draws its own batches; gradients are averaged by DDP). The learning-rate schedule
 (linear warm-up, cosine decay to 10 %) runs on *training time*, so a run split over
 several calls (``--stop-min``) follows one schedule of ``--budget-min`` minutes; it
-resumes from ``OUT/ckpt.pt`` (full state) or from ``--init`` fp32 shards (weights only).
+resumes from ``OUT/ckpt.pt`` (full state), or, where that was lost, from the exported
+shards (``--init SHARDS --init-progress``: weights and progress, the optimizer afresh).
+``--part coarse`` / ``--part weights`` fine-tune one part alone.
 Every ``--val-every`` steps the held-out set (fixed seeds, never trained on) is scored
 and a row is appended to ``OUT/curve.csv``.
 """
@@ -39,22 +41,50 @@ PARENT_NOISE = 0.02  # std of the parent values the bone decoder is teacher-forc
 
 
 class TrainStep(nn.Module):
-    """All losses of one batch in one forward (so DDP sees every parameter)."""
+    """All losses of one batch in one forward (so DDP sees every parameter).
 
-    def __init__(self, model: RigModel) -> None:
+    ``part`` picks what learns: ``"all"``; ``"coarse"`` (the coarse stage alone, the fine
+    stage untouched); or ``"weights"``, where the shape encoder and bone decoder are
+    frozen and run free, as at inference, and the weight decoder learns on the skeleton
+    the network itself predicts (so it absorbs the bone decoder's errors instead of
+    trusting segment distances that are off by a few percent).
+    """
+
+    PARTS = ("all", "coarse", "weights")
+
+    def __init__(self, model: RigModel, part: str = "all") -> None:
         super().__init__()
+        if part not in self.PARTS:
+            raise ValueError(f"part must be one of {self.PARTS}, not {part!r}")
         self.model = model
+        self.part = part
+        prefix = {"all": "", "coarse": "coarse.", "weights": "fine.weights."}[part]
+        for name, param in model.named_parameters():
+            param.requires_grad_(name.startswith(prefix))
 
     def forward(self, t: Targets) -> dict[str, torch.Tensor]:
-        heads, frame = self.model.coarse(t.coarse_points)
+        if self.part != "weights":
+            heads, frame = self.model.coarse(t.coarse_points)
+            with torch.autocast(t.points.device.type, enabled=False):
+                coarse = coarse_loss(heads, frame, t)
+            if self.part == "coarse":
+                return coarse
         fine = self.model.fine
-        teacher = t.bones + PARENT_NOISE * torch.randn_like(t.bones)
-        lat, tokens, out = fine(t.points, t.normals, teacher=teacher)
-        noisy = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
+        if self.part == "weights":
+            with torch.no_grad():
+                lat, tokens, out = fine(t.points, t.normals)
+            skeleton = out[..., :6]
+        else:
+            teacher = t.bones + PARENT_NOISE * torch.randn_like(t.bones)
+            lat, tokens, out = fine(t.points, t.normals, teacher=teacher)
+            skeleton = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
         ctx = fine.weights.context(lat, tokens)
-        logits = fine.weights(t.points, t.normals, noisy[..., POSED_HEAD], noisy[..., POSED_TAIL], ctx)
+        logits = fine.weights(t.points, t.normals, skeleton[..., POSED_HEAD], skeleton[..., POSED_TAIL], ctx)
         with torch.autocast(t.points.device.type, enabled=False):  # losses in fp32
-            return {**coarse_loss(heads, frame, t), **fine_loss(out.float(), logits.float(), t)}
+            terms = fine_loss(out.float(), logits.float(), t)
+        if self.part == "weights":
+            return {"weights": terms["weights"]}
+        return {**coarse, **terms}
 
 
 @torch.no_grad()
@@ -97,9 +127,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--val-every", type=int, default=250)
     p.add_argument("--val-batches", type=int, default=4)
     p.add_argument("--init", nargs="*", default=None, help="weights (file or shards) to start from")
+    p.add_argument(
+        "--init-progress",
+        action="store_true",
+        help="continue the schedule where the --init shards' run stopped (its checkpoint lost)",
+    )
     p.add_argument("--config", default=None, help="network size as NetConfig JSON (default: NetConfig())")
-    p.add_argument("--export", default=None, help="write fp16 weight shards PREFIX.i.safetensors at the end")
+    p.add_argument(
+        "--export", default=None, help="write fp16 weight shards PREFIX.i.safetensors at every checkpoint"
+    )
     p.add_argument("--variety", default="", help="factory keyword arguments, k=v,k=v (floats)")
+    p.add_argument(
+        "--part",
+        choices=TrainStep.PARTS,
+        default="all",
+        help="what learns: everything, the coarse stage alone, or the weight decoder alone "
+        "(on the network's own predicted skeleton)",
+    )
     return p.parse_args(argv)
 
 
@@ -125,23 +169,27 @@ def main(argv: list[str] | None = None) -> None:
         torch.cuda.set_device(device)
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
+    state = {"step": 0, "seconds": 0.0, "samples": 0}
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "ckpt.pt"
 
     if args.init:
-        model = load_weights(args.init, device)[0].train()
+        model, notes = load_weights(args.init, device)
+        model.train()
+        if args.init_progress:  # shards exported by an earlier call of this run carry its progress
+            state = {k: notes.get(k, v) for k, v in state.items()}
     else:
         model = RigModel(NetConfig.from_json(args.config) if args.config else NetConfig()).to(device)
     cfg = model.cfg
-    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
-    state = {"step": 0, "seconds": 0.0, "samples": 0}
+    step_fn = TrainStep(model, part=args.part)
+    trained = [q for q in model.parameters() if q.requires_grad]
+    opt = torch.optim.AdamW(trained, lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
     if ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location=device, weights_only=True)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         state = ck["state"]
-    step_fn = TrainStep(model)
     if ddp:
         step_fn = nn.parallel.DistributedDataParallel(step_fn, device_ids=[device.index])
     gen = generator_cls(args.asset, device)
@@ -183,6 +231,8 @@ def main(argv: list[str] | None = None) -> None:
     def checkpoint() -> None:
         if rank == 0:
             torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
+            if args.export:
+                save_sharded(model, args.export, notes=dict(state), dtype=torch.float16)
 
     budget = args.budget_min * 60
     stop = (args.stop_min or args.budget_min) * 60
@@ -203,7 +253,7 @@ def main(argv: list[str] | None = None) -> None:
         loss = sum(terms.values())
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        nn.utils.clip_grad_norm_(trained, 1.0)
         opt.step()
         losses.append(loss.detach())
         state["step"] += 1
@@ -225,8 +275,6 @@ def main(argv: list[str] | None = None) -> None:
         rate = rate_n / max(1e-9, time.time() - rate_t)
         validate(torch.stack(losses).mean().item() if losses else float("nan"), rate, lr)
     checkpoint()
-    if args.export and rank == 0:
-        save_sharded(model, args.export, notes=dict(state), dtype=torch.float16)
     if ddp:
         dist.destroy_process_group()
 
