@@ -250,6 +250,35 @@ def test_normals_point_outwards_and_hand_share_is_honoured(gen):
     assert on_hand[:, : 4096 - int(0.4 * 4096)].float().mean() < 0.2
 
 
+def test_low_poly_characters_are_faceted_and_keep_exact_labels(gen):
+    """Vertex clustering leaves far fewer distinct surface planes, and the labels still
+    hold exactly: posed points skinned back reach the rest points."""
+
+    def planes(s: dict) -> int:
+        return len(torch.unique((s["rest_normals"][0] * 50).round(), dim=0))
+
+    kw = {"seed": 4, "pose_share": {"random": 1.0}, "slot_share": {}}
+    smooth = gen.sample(1, 4096, low_poly_share=0.0, **kw)
+    faceted = gen.sample(1, 4096, low_poly_share=1.0, low_poly_cell=(0.08, 0.08), **kw)
+    assert planes(faceted) < 0.5 * planes(smooth)
+    # Same character otherwise: the rest pose differs by less than a cell.
+    assert (faceted["rest_heads"] - smooth["rest_heads"]).abs().max() < 1e-6
+    cfi = faceted["canonical_from_input"][0].double().numpy()
+    posed = faceted["points"][0].double().numpy() @ cfi[:3, :3].T + cfi[:3, 3]
+    w, dq = faceted["weights"][0].double().numpy(), faceted["pose_to_rest_dq"][0].double().numpy()
+    np.testing.assert_allclose(_reference_dqs(w, dq, posed), faceted["rest_points"][0].numpy(), atol=2e-5)
+
+
+def test_cluster_vertices_averages_cells_and_skips_invalid():
+    from splatrig.factory.generator import cluster_vertices
+
+    v = torch.tensor([[[0.1, 0.1, 0.1], [0.3, 0.3, 0.3], [0.9, 0.1, 0.1], [0.2, 0.2, 0.2]]])
+    valid = torch.tensor([[True, True, True, False]])
+    out = cluster_vertices(v, valid, torch.tensor([0.5]))
+    torch.testing.assert_close(out[0, :2], torch.full((2, 3), 0.2))  # one cell, centroid
+    torch.testing.assert_close(out[0, 2:], v[0, 2:])  # alone in its cell / invalid: unmoved
+
+
 def test_torch_forward_kinematics_matches_skeleton_reference():
     from splatrig.factory.kinematics import forward_kinematics
     from splatrig.skeleton import TEMPLATE_HEADS

@@ -68,6 +68,10 @@ class Variety:
         scale_range: global scale, log-uniform.
         offset_std: global offset per axis, in units of the global scale (metres of rest).
         hand_share: share of points sampled on the hands (the rest: uniform by area).
+        low_poly_share: probability of a low-poly character: the rest mesh's vertices
+            snapped to their grid cell's centroid (vertex clustering), with a cell size
+            drawn log-uniformly from ``low_poly_cell`` (metres), so the surface comes
+            out in large flat facets.
     """
 
     slot_share: dict[str, float] = field(
@@ -89,6 +93,29 @@ class Variety:
     scale_range: tuple[float, float] = (0.2, 5.0)
     offset_std: float = 1.0
     hand_share: float = 0.0
+    low_poly_share: float = 0.1
+    low_poly_cell: tuple[float, float] = (0.015, 0.06)
+
+
+def cluster_vertices(verts: torch.Tensor, valid: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+    """Vertex clustering: each valid vertex moves to the centroid of the valid vertices of its
+    grid cell (a classic mesh decimation; faces inside a cell collapse to zero area).
+
+    Args: verts (B, V, 3), valid (B, V) bool, cell (B,) cell sizes (same units).
+    Returns: (B, V, 3); invalid vertices are left where they are.
+    """
+    b, n, _ = verts.shape
+    q = torch.floor(verts / cell[:, None, None]).long()
+    q = q - q.amin(1, keepdim=True)
+    dims = q.amax(1) + 1  # (B, 3)
+    key = (q[..., 0] * dims[:, 1:2] + q[..., 1]) * dims[:, 2:3] + q[..., 2]
+    key = key + torch.arange(b, device=verts.device)[:, None] * (key.amax() + 1)
+    _, inverse = torch.unique(key.flatten(), return_inverse=True)
+    w = valid.flatten().to(verts.dtype)
+    sums = verts.new_zeros(int(inverse.max()) + 1, 3).index_add_(0, inverse, verts.flatten(0, 1) * w[:, None])
+    counts = verts.new_zeros(int(inverse.max()) + 1).index_add_(0, inverse, w)
+    centroid = (sums / counts.clamp_min(1.0)[:, None])[inverse].view(b, n, 3)
+    return torch.where(valid[..., None], centroid, verts)
 
 
 class TorchGenerator:
@@ -345,6 +372,20 @@ class TorchGenerator:
         top = torch.where(valid_t, verts[..., 1], -big).amax(1)
         shift = torch.stack([-heads[:, 0, 0], -floor, -heads[:, 0, 2]], -1)[:, None]
         verts, heads, tails = verts + shift, heads + shift, tails + shift
+
+        # Low-poly characters: decimated by vertex clustering (weights stay per vertex).
+        # (A stream of its own, so that adding this variety left every other draw unchanged.)
+        g_low = torch.Generator(device=dev)
+        if seed is None:
+            g_low.seed()
+        else:
+            g_low.manual_seed(int(seed) + (1 << 48))
+        low = torch.rand(b, generator=g_low, device=dev) < v.low_poly_share
+        if low.any():
+            lo, hi = (math.log(c) for c in v.low_poly_cell)
+            cell = torch.exp(lo + (hi - lo) * torch.rand(b, generator=g_low, device=dev))
+            clustered = cluster_vertices(verts, valid_t & low[:, None], cell)
+            verts = torch.where(low[:, None, None], clustered, verts)
 
         # Surface samples in the rest.
         faces_t = torch.cat(faces, 1)
