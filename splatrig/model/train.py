@@ -22,18 +22,24 @@ import csv
 import importlib
 import math
 import os
+import random
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 import torch.distributed as dist
 from torch import nn
 
+from ..factory.splats import splatify
 from .losses import coarse_loss, fine_loss, metrics
 from .network import POSED_HEAD, POSED_TAIL, NetConfig, RigModel
 from .postprocess import densify, postprocess
 from .targets import TRAIN_AUGMENT, Targets, make_targets
 from .weights_io import load_weights, save_sharded
+
+if TYPE_CHECKING:
+    from ..factory.generator import TorchGenerator
 
 VAL_SEED = 10**9
 SKELETON_NOISE = 0.02  # std (normalised units) of the skeleton the weight decoder trains on
@@ -99,6 +105,14 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
         return metrics(frame.float(), out.float(), w, t)
 
 
+def splat_batch(gen: TorchGenerator, batch: int, pool: int, seed: int, variety: dict) -> dict:
+    """A batch as capture-like splats (uneven density, interior splats, floaters): ``pool``
+    splat centres drawn from twice as many uniform surface samples; no hand sample (the
+    fine stage's hand cubes then draw on the splats, as at inference)."""
+    sample = gen.sample(batch, 2 * pool, seed=seed, **{**variety, "hand_share": 0.0})
+    return splatify(sample, pool, seed=seed)
+
+
 def lr_at(progress: float, base: float, warmup: float) -> float:
     """Linear warm-up over the first ``warmup`` share of training, then cosine to 10 %."""
     if progress < warmup:
@@ -121,6 +135,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--pool", type=int, default=8192, help="factory points per sample (hand sample drawn from them)"
     )
     p.add_argument("--hand-share", type=float, default=0.25, help="share of the pool sampled on the hands")
+    p.add_argument(
+        "--splat-share", type=float, default=0.3, help="share of batches made capture-like splats (splatify)"
+    )
     p.add_argument("--reuse", type=int, default=1, help="steps per generated batch (fresh augmentation each)")
     p.add_argument("--lr", type=float, default=5e-4)
     p.add_argument("--warmup", type=float, default=0.04, help="share of the budget")
@@ -246,8 +263,13 @@ def main(argv: list[str] | None = None) -> None:
         for g in opt.param_groups:
             g["lr"] = lr
         if batch is None or state["step"] % args.reuse == 0:
-            batch = gen.sample(args.batch, args.pool, seed=state["step"] * world + rank, **variety)
-        t = make_targets(batch, nc, nf, TRAIN_AUGMENT, num_uniform=uniform)
+            seed = state["step"] * world + rank
+            if random.Random(seed).random() < args.splat_share:
+                batch, batch_uniform = splat_batch(gen, args.batch, args.pool, seed, variety), None
+            else:
+                batch = gen.sample(args.batch, args.pool, seed=seed, **variety)
+                batch_uniform = uniform
+        t = make_targets(batch, nc, nf, TRAIN_AUGMENT, num_uniform=batch_uniform)
         with amp:
             terms = step_fn(t)
         loss = sum(terms.values())
