@@ -11,7 +11,10 @@ Metrics per character (the issue's targets): per-bone joint error (mean head/tai
 distance, % of height), weight error (mean ½ L1), pose-to-rest vertex error (predicted
 rest vs true rest, same canonical convention, % of height, no alignment), and the
 canonical-frame angle error (degrees). ``--splat-normals`` gives the pipeline
-sign-scrambled normals, as a splat's shortest axis would be.
+sign-scrambled normals, as a splat's shortest axis would be; ``--splats`` turns each
+character into capture-like splats first (:func:`~splatrig.factory.splats.splatify`:
+uneven density, interior splats, floaters) and rigs them as a splat file would be rigged
+(opacity filter, normals from the shortest axis); ``--no-search`` trusts the coarse frame.
 """
 
 from __future__ import annotations
@@ -51,27 +54,52 @@ def score(pred, sample: dict[str, torch.Tensor]) -> dict[str, float]:
     }
 
 
+def _splat_shape(s: dict[str, torch.Tensor]) -> ShapeInput:
+    """The shape a splat file of this (splatified, B = 1) sample would give the pipeline."""
+    from ..gaussians import Gaussians
+    from .inputs import shape_from_gaussians
+
+    g = Gaussians.from_arrays(
+        s["points"][0].cpu().numpy(),
+        rotations=s["rotations"][0].cpu().numpy(),
+        log_scales=s["log_scales"][0].cpu().numpy(),
+        opacity_logits=s["opacity_logits"][0].cpu().numpy(),
+    )
+    return shape_from_gaussians(g)
+
+
 def evaluate(
     rigger: Rigger,
     generator,
     n: int,
     num_points: int = 8192,
     splat_normals: bool = False,
+    splats: bool = False,
+    search: bool = True,
     seed: int = HELD_OUT_SEED,
     **variety,
 ) -> list[dict[str, float]]:
     """Score ``n`` held-out characters; one row of metrics and subset labels each."""
     rows = []
     for i in range(n):
-        s = generator.sample(1, num_points, seed=seed + i, **variety)
-        pts = s["points"][0].cpu().numpy()
-        nrm = s["normals"][0].cpu().numpy()
-        if splat_normals:
-            nrm = nrm * np.random.default_rng(i).choice([-1.0, 1.0], size=(len(nrm), 1)).astype(np.float32)
+        if splats:
+            from ..factory.splats import splatify
+
+            raw = generator.sample(1, 2 * num_points, seed=seed + i, **{**variety, "hand_share": 0.0})
+            s = splatify(raw, num_points, seed=seed + i)
+            shape = _splat_shape(s)
+        else:
+            s = generator.sample(1, num_points, seed=seed + i, **variety)
+            pts = s["points"][0].cpu().numpy()
+            nrm = s["normals"][0].cpu().numpy()
+            if splat_normals:
+                flip = np.random.default_rng(i).choice([-1.0, 1.0], size=(len(nrm), 1)).astype(np.float32)
+                nrm = nrm * flip
+            shape = ShapeInput(pts, nrm, pts, nrm, oriented=not splat_normals)
         if rigger.device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        pred = rigger.rig_points(ShapeInput(pts, nrm, pts, nrm, oriented=not splat_normals))
+        pred = rigger.rig_points(shape, search=search)
         seconds = time.perf_counter() - t0
         row = {**score(pred, s), "seconds": seconds}
         row["pose"] = ("t", "a", "random", "bank")[int(s["pose_kind"][0])]
@@ -125,6 +153,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--n", type=int, default=64)
     p.add_argument("--device", default="cpu")
     p.add_argument("--splat-normals", action="store_true")
+    p.add_argument("--splats", action="store_true", help="rig capture-like splats of each character")
+    p.add_argument("--no-search", action="store_true", help="trust the coarse frame (no 24-turn check)")
     p.add_argument("--csv", default=None, help="write the per-character rows here")
     p.add_argument("--stages", action="store_true", help="also score the fine stage in the true frame")
     args = p.parse_args(argv)
@@ -134,7 +164,9 @@ def main(argv: list[str] | None = None) -> None:
     gen = TorchGenerator(args.asset, args.device)
     warm = np.random.default_rng(0).normal(size=(2048, 3)).astype(np.float32)
     rigger.rig_points(ShapeInput(warm, None, warm, None))  # first-call set-up out of the timings
-    rows = evaluate(rigger, gen, args.n, splat_normals=args.splat_normals)
+    rows = evaluate(
+        rigger, gen, args.n, splat_normals=args.splat_normals, splats=args.splats, search=not args.no_search
+    )
     if args.csv:
         with open(args.csv, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
