@@ -8,7 +8,7 @@ import torch
 from capsule_character import capsule_batch
 
 from splatrig.model import geometry as G
-from splatrig.model.infer import Rigger, ShapeInput
+from splatrig.model.infer import FLOOR_QUANTILE, Rigger, ShapeInput
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
 from splatrig.model.losses import pose_to_rest_points
 from splatrig.model.network import NetConfig, RigModel, StageConfig
@@ -226,7 +226,18 @@ def test_rig_of_a_capsule_character_is_valid_and_consistent(tiny_model, capsules
     moved = np.einsum("bij,nj->nbi", rig.pose_to_rest[:, :3, :3], pts) + rig.pose_to_rest[:, :3, 3]
     rest = (rig.dense_weights()[..., None] * moved).sum(1)
     np.testing.assert_allclose(pred.rest_queries, rest, atol=1e-4)
-    assert abs(pred.rest_queries[:, 1].min()) < 1e-4  # feet on the floor
+    k = max(1, int(FLOOR_QUANTILE * len(pts)))
+    assert abs(np.sort(pred.rest_queries[:, 1])[k - 1]) < 1e-4  # feet on the floor
+
+
+def test_floaters_below_the_feet_do_not_lift_the_rest(tiny_model, capsules):
+    """A few stray queries far below the character leave everyone else's rest position alone."""
+    pts = capsules["points"][0].numpy()
+    low = pts[:3] - np.array([0.0, 5.0, 0.0], dtype=np.float32) * np.ptp(pts[:, 1])
+    rigger = Rigger(model=tiny_model)
+    plain = rigger.rig_points(ShapeInput(pts, None, pts, None))
+    stray = rigger.rig_points(ShapeInput(pts, None, np.concatenate([pts, low]), None))
+    np.testing.assert_allclose(stray.rest_queries[: len(pts)], plain.rest_queries, atol=1e-4)
 
 
 def test_inputs_from_splats_and_meshes():

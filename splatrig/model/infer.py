@@ -44,6 +44,7 @@ if TYPE_CHECKING:
     from ..mesh import Mesh
 
 MAX_SHAPE_POINTS = 32768
+FLOOR_QUANTILE = 0.002
 
 
 def _axis_turns() -> torch.Tensor:
@@ -263,7 +264,10 @@ class Rigger:
         # Rest position of each query (normalised units), blended over its top-4 bones.
         moved = torch.einsum("nkij,nj->nki", rot[idx], qw) + (rh - torch.einsum("bij,bj->bi", rot, ph))[idx]
         rest_w = (val[..., None] * moved).sum(1)
-        offset = -s * torch.stack([rh[0, 0], rest_w[:, 1].min(), rh[0, 2]])
+        # Feet on y = 0: the floor is the 0.2 % lowest rest height, not the minimum, so
+        # that a capture's floaters below the feet do not lift the whole character.
+        floor = rest_w[:, 1].kthvalue(max(1, int(FLOOR_QUANTILE * len(rest_w)))).values
+        offset = -s * torch.stack([rh[0, 0], floor, rh[0, 2]])
         canonical = torch.eye(4, dtype=torch.float64)
         canonical[:3, :3] = m
         canonical[:3, 3] = offset - m @ c
