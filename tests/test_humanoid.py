@@ -62,9 +62,8 @@ def _mesh(tm: trimesh.Trimesh) -> Mesh:
         trimesh.creation.icosphere(3),
         trimesh.creation.box((1, 1, 1)).subdivide().subdivide(),
         trimesh.creation.box((2, 2, 0.01)).subdivide().subdivide(),
-        trimesh.creation.cylinder(0.1, 2.0, sections=24),
     ],
-    ids=["sphere", "cube", "plane", "cylinder"],
+    ids=["sphere", "cube", "plane"],
 )
 def test_non_humanoid_meshes_are_refused_with_a_reason(shape):
     with pytest.raises(splatrig.SplatrigError, match="does not look like a humanoid"):

@@ -6,12 +6,14 @@ The network always predicts a skeleton, also for a ball or a box; what tells the
   points). A plane is near 0; a ball or a box is near 1; bodies in any pose lie between.
 * ``coverage``: share of the 22 body bones (finger joints left out) whose midpoint has a shape
   point within 8 % of the predicted skeleton's height. A humanoid has limbs where its arm and
-  leg bones are; a ball, a box, a pole or a car leaves several predicted bones in empty space.
+  leg bones are; a ball or a box leaves several predicted bones in empty space.
 
-Thresholds come from the shipped network on the 7 real characters of the evaluation set and
-the bundled character (flatness 0.105-0.49, coverage ≥ 0.68) against a sphere, cube, plane,
-cylinder and a car-like box (flatness 0.009 / ≥ 0.97, or coverage ≤ 0.64). A torus still
-passes (coverage 0.73): the check refuses the obvious cases, it does not certify a body.
+Thresholds were set with the first (CPU-trained) network on the 7 real characters of the
+evaluation set and the bundled character. With the shipped `gpu-2` network these give
+flatness 0.105-0.48 and coverage ≥ 0.91, against a sphere and a cube (flatness ≥ 0.98,
+coverage 0.77) and a plane (flatness 0.008), which are refused. A pole (cylinder), a
+capsule, a car-like box and a torus now pass (coverage 0.82-1.0: the network fits a thin
+skeleton inside a pole): the check refuses the obvious cases, it does not certify a body.
 """
 
 from __future__ import annotations
