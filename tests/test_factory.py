@@ -261,8 +261,12 @@ def test_low_poly_characters_are_faceted_and_keep_exact_labels(gen):
     smooth = gen.sample(1, 4096, low_poly_share=0.0, **kw)
     faceted = gen.sample(1, 4096, low_poly_share=1.0, low_poly_cell=(0.08, 0.08), **kw)
     assert planes(faceted) < 0.5 * planes(smooth)
-    # Same character otherwise: the rest pose differs by less than a cell.
-    assert (faceted["rest_heads"] - smooth["rest_heads"]).abs().max() < 1e-6
+    # Same character otherwise: its skeleton only moves up or down with the new floor
+    # (less than a cell), and the faceted rest stands on y = 0 as well.
+    shift = faceted["rest_heads"] - smooth["rest_heads"]
+    assert shift[..., [0, 2]].abs().max() < 1e-6
+    assert (shift[..., 1] - shift[..., :1, 1]).abs().max() < 1e-6 and shift[..., 1].abs().max() < 0.08
+    assert -1e-5 < faceted["rest_points"][..., 1].min() < 5e-3
     cfi = faceted["canonical_from_input"][0].double().numpy()
     posed = faceted["points"][0].double().numpy() @ cfi[:3, :3].T + cfi[:3, 3]
     w, dq = faceted["weights"][0].double().numpy(), faceted["pose_to_rest_dq"][0].double().numpy()

@@ -111,9 +111,10 @@ def cluster_vertices(verts: torch.Tensor, valid: torch.Tensor, cell: torch.Tenso
     key = (q[..., 0] * dims[:, 1:2] + q[..., 1]) * dims[:, 2:3] + q[..., 2]
     key = key + torch.arange(b, device=verts.device)[:, None] * (key.amax() + 1)
     _, inverse = torch.unique(key.flatten(), return_inverse=True)
+    cells = int(inverse.max()) + 1
     w = valid.flatten().to(verts.dtype)
-    sums = verts.new_zeros(int(inverse.max()) + 1, 3).index_add_(0, inverse, verts.flatten(0, 1) * w[:, None])
-    counts = verts.new_zeros(int(inverse.max()) + 1).index_add_(0, inverse, w)
+    sums = verts.new_zeros(cells, 3).index_add_(0, inverse, verts.flatten(0, 1) * w[:, None])
+    counts = verts.new_zeros(cells).index_add_(0, inverse, w)
     centroid = (sums / counts.clamp_min(1.0)[:, None])[inverse].view(b, n, 3)
     return torch.where(valid[..., None], centroid, verts)
 
@@ -366,14 +367,8 @@ class TorchGenerator:
             wval_t = torch.cat([wval_t, rigid_value], 1)
             valid_t = torch.cat([valid_t, acc.present[:, None].expand(b, n_acc)], 1)
 
-        # Ground the rest: lowest valid vertex at y = 0, hips head at x = z = 0.
-        big = torch.finfo(verts.dtype).max
-        floor = torch.where(valid_t, verts[..., 1], big).amin(1)
-        top = torch.where(valid_t, verts[..., 1], -big).amax(1)
-        shift = torch.stack([-heads[:, 0, 0], -floor, -heads[:, 0, 2]], -1)[:, None]
-        verts, heads, tails = verts + shift, heads + shift, tails + shift
-
-        # Low-poly characters: decimated by vertex clustering (weights stay per vertex).
+        # Low-poly characters: decimated by vertex clustering (weights stay per vertex),
+        # before grounding, so that a low-poly rest stands on y = 0 too.
         # (A stream of its own, so that adding this variety left every other draw unchanged.)
         g_low = torch.Generator(device=dev)
         if seed is None:
@@ -384,8 +379,14 @@ class TorchGenerator:
         if low.any():
             lo, hi = (math.log(c) for c in v.low_poly_cell)
             cell = torch.exp(lo + (hi - lo) * torch.rand(b, generator=g_low, device=dev))
-            clustered = cluster_vertices(verts, valid_t & low[:, None], cell)
-            verts = torch.where(low[:, None, None], clustered, verts)
+            verts = cluster_vertices(verts, valid_t & low[:, None], cell)  # others: unmoved
+
+        # Ground the rest: lowest valid vertex at y = 0, hips head at x = z = 0.
+        big = torch.finfo(verts.dtype).max
+        floor = torch.where(valid_t, verts[..., 1], big).amin(1)
+        top = torch.where(valid_t, verts[..., 1], -big).amax(1)
+        shift = torch.stack([-heads[:, 0, 0], -floor, -heads[:, 0, 2]], -1)[:, None]
+        verts, heads, tails = verts + shift, heads + shift, tails + shift
 
         # Surface samples in the rest.
         faces_t = torch.cat(faces, 1)
