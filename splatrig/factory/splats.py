@@ -27,7 +27,7 @@ import torch
 
 from ..gaussians import SH_C0, SH_REST_PER_DEGREE, Gaussians
 from .dualquat import apply_dual, blend_dual, matrix_to_quaternion, quaternion_multiply
-from .generator import PART_INDEX, PARTS
+from .generator import PART_INDEX, PARTS, TorchGenerator
 
 #: Candidate base colours (linear-ish sRGB in 0..1) per part.
 _SKIN_TONES = (
@@ -180,6 +180,15 @@ def splatify(
     out["opacity_logits"] = torch.log(opacity / (1 - opacity))
     out["floater"], out["interior"] = floater, interior
     return out
+
+
+def sample_splats(
+    generator: TorchGenerator, batch_size: int, num_splats: int, *, seed: int, **variety
+) -> dict:
+    """A batch of capture-like characters: ``num_splats`` splats each, :func:`splatify`'d from
+    twice as many area-uniform surface samples (no hand sample: a capture has none)."""
+    sample = generator.sample(batch_size, 2 * num_splats, seed=seed, **{**variety, "hand_share": 0.0})
+    return splatify(sample, num_splats, seed=seed)
 
 
 def mesh_to_splats(splats: dict, index: int = 0, *, sh_degree: int = 0, frame: str = "input") -> Gaussians:

@@ -26,6 +26,7 @@ import time
 import numpy as np
 import torch
 
+from ..factory.splats import sample_splats
 from .infer import Rigger, ShapeInput
 
 HELD_OUT_SEED = 2 * 10**9
@@ -83,10 +84,7 @@ def evaluate(
     rows = []
     for i in range(n):
         if splats:
-            from ..factory.splats import splatify
-
-            raw = generator.sample(1, 2 * num_points, seed=seed + i, **{**variety, "hand_share": 0.0})
-            s = splatify(raw, num_points, seed=seed + i)
+            s = sample_splats(generator, 1, num_points, seed=seed + i, **variety)
             shape = _splat_shape(s)
         else:
             s = generator.sample(1, num_points, seed=seed + i, **variety)

@@ -25,21 +25,17 @@ import os
 import random
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 import torch.distributed as dist
 from torch import nn
 
-from ..factory.splats import splatify
+from ..factory.splats import sample_splats
 from .losses import coarse_loss, fine_loss, metrics
 from .network import POSED_HEAD, POSED_TAIL, NetConfig, RigModel
 from .postprocess import densify, postprocess
 from .targets import TRAIN_AUGMENT, Targets, make_targets
 from .weights_io import load_weights, save_sharded
-
-if TYPE_CHECKING:
-    from ..factory.generator import TorchGenerator
 
 VAL_SEED = 10**9
 SKELETON_NOISE = 0.02  # std (normalised units) of the skeleton the weight decoder trains on
@@ -103,14 +99,6 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
         return metrics(frame.float(), out.float(), w, t)
-
-
-def splat_batch(gen: TorchGenerator, batch: int, pool: int, seed: int, variety: dict) -> dict:
-    """A batch as capture-like splats (uneven density, interior splats, floaters): ``pool``
-    splat centres drawn from twice as many uniform surface samples; no hand sample (the
-    fine stage's hand cubes then draw on the splats, as at inference)."""
-    sample = gen.sample(batch, 2 * pool, seed=seed, **{**variety, "hand_share": 0.0})
-    return splatify(sample, pool, seed=seed)
 
 
 def lr_at(progress: float, base: float, warmup: float) -> float:
@@ -265,7 +253,8 @@ def main(argv: list[str] | None = None) -> None:
         if batch is None or state["step"] % args.reuse == 0:
             seed = state["step"] * world + rank
             if random.Random(seed).random() < args.splat_share:
-                batch, batch_uniform = splat_batch(gen, args.batch, args.pool, seed, variety), None
+                # Capture-like splats; the fine stage's hand cubes then draw on them, as at inference.
+                batch, batch_uniform = sample_splats(gen, args.batch, args.pool, seed=seed, **variety), None
             else:
                 batch = gen.sample(args.batch, args.pool, seed=seed, **variety)
                 batch_uniform = uniform
