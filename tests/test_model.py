@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -14,7 +16,7 @@ from splatrig.model.losses import pose_to_rest_points
 from splatrig.model.network import NetConfig, RigModel, StageConfig
 from splatrig.model.postprocess import densify, postprocess
 from splatrig.model.targets import TRAIN_AUGMENT, Augment, make_targets
-from splatrig.model.train import TrainStep
+from splatrig.model.train import TrainStep, critic_batch
 from splatrig.model.weights_io import DEFAULT_WEIGHTS, load_weights, save_sharded, save_weights
 from splatrig.rigfile import Rig
 from splatrig.skeleton import BONE_NAMES, NUM_BONES, PARENTS, SIDE
@@ -113,11 +115,12 @@ def test_pca_flip_keeps_the_coarse_targets_consistent(capsules):
     torch.testing.assert_close(angle, torch.full_like(angle, 180.0), atol=1e-2, rtol=0)
 
 
-@pytest.mark.parametrize("part", ["all", "coarse", "weights"])
+@pytest.mark.parametrize("part", ["all", "coarse", "weights", "critic"])
 def test_train_step_updates_only_its_part(part, capsules):
     torch.manual_seed(0)
     model = RigModel(TINY)
     step = TrainStep(model, part=part)
+    assert (model.critic is not None) == (part == "critic")  # added on demand
     t = make_targets(capsules, 256, 256, TRAIN_AUGMENT)
     sum(step(t).values()).backward()
     # Module of each parameter that got a gradient: "coarse" or "fine.<encoder|bones|weights>".
@@ -130,8 +133,53 @@ def test_train_step_updates_only_its_part(part, capsules):
         "all": {"coarse", "fine.encoder", "fine.bones", "fine.weights"},
         "coarse": {"coarse"},
         "weights": {"fine.weights"},
+        "critic": {"critic"},
     }[part]
     assert learned == expect
+
+
+def test_critic_batch_labels_match_the_turn_of_each_copy(capsules):
+    t = make_targets(capsules, 256, 256)
+    torch.manual_seed(3)
+    x, right = critic_batch(t)
+    w = t.coarse_points @ t.coarse_rotation.transpose(1, 2)
+    b = w.shape[0]
+    assert x.shape == (2 * b, *w.shape[1:])
+    for i in range(2 * b):
+        # Recover each copy's rotation from its points (Kabsch), independently of the batch code.
+        u, _, vt = torch.linalg.svd(x[i].T @ w[i % b])
+        rot = u @ torch.diag(torch.tensor([1.0, 1.0, torch.det(u @ vt).sign()])) @ vt
+        angle = float(torch.rad2deg(G.rotation_angle(rot)))
+        assert right[i] == (angle < 35.0), (i, angle)
+        if i < b:
+            assert angle <= 30.0 + 1e-3  # the first half stays near the frame
+
+
+def test_frame_search_follows_the_critic(capsules):
+    """The critic vetoes candidate frames: the search keeps to those it calls right, and
+    takes its favourite when it calls none right."""
+    torch.manual_seed(0)
+    model = RigModel(dataclasses.replace(TINY, critic=True)).eval()
+    pts = capsules["points"][1]
+    rigger = Rigger(model=model)
+
+    class Fixed(torch.nn.Module):
+        def __init__(self, logits: torch.Tensor) -> None:
+            super().__init__()
+            self.logits = logits
+
+        def forward(self, latents: torch.Tensor) -> torch.Tensor:
+            return self.logits
+
+    def frame_when(favourite: int, called_right: bool) -> torch.Tensor:
+        logits = -1.0 - torch.arange(25.0)  # (25,) the coarse frame, then the 24 axis turns
+        logits[favourite] = 1.0 if called_right else -0.5
+        model.critic = Fixed(logits)
+        return rigger.frame(pts)[2]
+
+    for k in (7, 12):
+        torch.testing.assert_close(frame_when(k, True), frame_when(k, False), atol=1e-6, rtol=0)
+    assert (frame_when(7, True) - frame_when(12, True)).abs().max() > 0.5
 
 
 def test_bone_decoder_attends_only_to_ancestors(tiny_model):
@@ -266,7 +314,11 @@ def test_inputs_from_splats_and_meshes():
 def test_weights_round_trip(tmp_path, tiny_model):
     save_weights(tiny_model, tmp_path / "w.safetensors", notes={"steps": 3})
     model, notes = load_weights(tmp_path / "w.safetensors")
-    assert notes == {"steps": 3} and model.cfg == TINY
+    assert notes == {"steps": 3} and model.cfg == TINY and model.critic is None
+    with_critic = RigModel(dataclasses.replace(TINY, critic=True))
+    save_weights(with_critic, tmp_path / "c.safetensors")
+    model, _ = load_weights(tmp_path / "c.safetensors")
+    torch.testing.assert_close(model.critic.head.weight, with_critic.critic.head.weight.half().float())
     shards = save_sharded(tiny_model, tmp_path / "m", max_bytes=20_000)
     assert len(shards) > 1
     model2, _ = load_weights(shards)

@@ -7,6 +7,8 @@ dtype and device. Lengths are in whatever unit the caller passes; the network wo
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 import torch.nn.functional as F
 
@@ -99,6 +101,18 @@ def small_rotation(
     k = k - k.transpose(1, 2)
     s, c = torch.sin(angle)[..., None], torch.cos(angle)[..., None]
     return torch.eye(3, device=device) + s * k + (1 - c) * (k @ k)
+
+
+def axis_turns() -> torch.Tensor:
+    """(24, 3, 3) the proper rotations that permute and flip the coordinate axes (identity first)."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            r = torch.zeros(3, 3)
+            r[range(3), perm] = torch.tensor(signs)
+            if torch.det(r) > 0:
+                out.append(r)
+    return torch.stack(out)
 
 
 def rotation_angle(r: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -27,6 +26,7 @@ from ..gaussians import Gaussians
 from ..rigfile import Rig
 from ..skeleton import NUM_LEVELS, PARENTS
 from .geometry import (
+    axis_turns,
     centre_and_scale,
     hand_focus_indices,
     orient_normals,
@@ -47,19 +47,7 @@ MAX_SHAPE_POINTS = 32768
 FLOOR_QUANTILE = 0.002
 
 
-def _axis_turns() -> torch.Tensor:
-    """(24, 3, 3) the proper rotations that permute and flip the coordinate axes."""
-    out = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            r = torch.zeros(3, 3)
-            r[range(3), perm] = torch.tensor(signs)
-            if torch.det(r) > 0:
-                out.append(r)
-    return torch.stack(out)
-
-
-AXIS_TURNS = _axis_turns()
+AXIS_TURNS = axis_turns()
 QUERY_CHUNK = 32768
 
 
@@ -117,8 +105,9 @@ class Rigger:
         The coarse frame competes with the 24 axis-aligned turns of the PCA frame
         (``search``): the fine stage predicts a skeleton in each, and the frame whose
         skeleton lies closest to the points (mean distance from a point to its nearest bone
-        segment) wins. Every candidate comes from the shape itself, so the result turns
-        with the input (equivariance).
+        segment) wins, among those that the frame critic (where the weights have one)
+        calls upright and facing forward. Every candidate comes from the shape itself, so
+        the result turns with the input (equivariance).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
@@ -139,10 +128,17 @@ class Rigger:
         sample = (points[order[: self.model.cfg.fine.num_points]] - centre) / scale
         x = sample[None] @ cands.transpose(1, 2)  # (25, n, 3)
         with self.amp:
-            out = self.model.fine(x, None)[2].float()
-        bones = BoneOutputs.from_raw(out)
-        dist = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3]
-        best = int(dist.amin(-1).mean(-1).argmin())
+            lat, _, out = self.model.fine(x, None)
+            critic = None if self.model.critic is None else self.model.critic(lat).float()
+        bones = BoneOutputs.from_raw(out.float())
+        fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
+        if critic is None:
+            best = int(fit.argmin())
+        elif (critic > 0).any():
+            # Of the frames the critic calls right, the one whose skeleton fits best.
+            best = int(torch.where(critic > 0, fit, torch.inf).argmin())
+        else:
+            best = int(critic.argmax())
         if best == 0:
             return centre[0], scale[0], m, rough
         return centre[0], scale[0], cands[best], bones.posed_heads[best]

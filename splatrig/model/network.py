@@ -7,6 +7,9 @@
   decoder, next-child-bone prediction), then per-point blend weights conditioned on the
   predicted skeleton (each point's offsets to the 52 bone segments, with the shape
   latents and bone tokens as context).
+* :class:`FrameCritic` (optional, ``NetConfig.critic``) reads the fine stage's latents
+  and scores whether the shape really lies in the working frame (upright, facing +Z),
+  so that inference can pick among candidate frames.
 
 Frames (all in normalised units: centred on the input's centroid, divided by its RMS
 radius): *PCA* frame (:func:`geometry.pca_frame`), *working* frame ``W`` (the canonical
@@ -60,6 +63,7 @@ class NetConfig:
     weight_width: int = 128
     weight_heads: int = 4
     weight_mlp_ratio: int = 2
+    critic: bool = False
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -73,6 +77,7 @@ class NetConfig:
             weight_width=d["weight_width"],
             weight_heads=d["weight_heads"],
             weight_mlp_ratio=d["weight_mlp_ratio"],
+            critic=d.get("critic", False),  # weights from before the critic have none
         )
 
 
@@ -263,6 +268,28 @@ class FineNet(nn.Module):
         return lat, tokens, out
 
 
+class FrameCritic(nn.Module):
+    """Fine-stage latents (B, M, C) of a shape without normals -> (B,) logit that the shape
+    lies in its working frame (within about 30°) rather than turned away from it.
+
+    The fine stage, trained only in the working frame, still fits *a* skeleton into a
+    character lying on its side or standing on its head; this head is what tells.
+    """
+
+    def __init__(self, width: int, heads: int) -> None:
+        super().__init__()
+        self.query = nn.Parameter(torch.randn(1, width) * 0.02)
+        self.block = Block(width, heads, cross=True, self_attn=False)
+        self.norm = nn.LayerNorm(width)
+        self.head = nn.Linear(width, 1)
+
+    def forward(self, latents: torch.Tensor) -> torch.Tensor:
+        x = self.block(self.query.expand(latents.shape[0], -1, -1), ctx=latents)
+        x = self.norm(x[:, 0]).float()
+        with torch.autocast(x.device.type, enabled=False):
+            return self.head(x)[:, 0]
+
+
 @dataclass
 class BoneOutputs:
     """Decoded fine-stage bone predictions, working/rest frame, normalised units."""
@@ -293,3 +320,4 @@ class RigModel(nn.Module):
         self.coarse = CoarseNet(self.cfg.coarse)
         c = self.cfg
         self.fine = FineNet(c.fine, c.weight_width, c.weight_heads, c.weight_mlp_ratio)
+        self.critic = FrameCritic(c.fine.width, c.fine.heads) if c.critic else None

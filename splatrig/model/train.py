@@ -10,7 +10,8 @@ rank draws its own batches; gradients are averaged by DDP). The learning-rate sc
 several calls (``--stop-min``) follows one schedule of ``--budget-min`` minutes; it
 resumes from ``OUT/ckpt.pt`` (full state), or, where that was lost, from the exported
 shards (``--init SHARDS --init-progress``: weights and progress, the optimizer afresh).
-``--part coarse`` / ``--part weights`` fine-tune one part alone.
+``--part coarse`` / ``--part weights`` fine-tune one part alone; ``--part critic`` adds
+the frame critic to trained weights and trains it alone (the rest frozen).
 Every ``--val-every`` steps the held-out set (fixed seeds, never trained on) is scored
 and a row is appended to ``OUT/curve.csv``.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import importlib
 import math
 import os
@@ -31,8 +33,9 @@ import torch.distributed as dist
 from torch import nn
 
 from ..factory.splats import sample_splats
+from .geometry import axis_turns, random_rotation, rotation_angle, small_rotation
 from .losses import coarse_loss, fine_loss, metrics
-from .network import POSED_HEAD, POSED_TAIL, NetConfig, RigModel
+from .network import POSED_HEAD, POSED_TAIL, FrameCritic, NetConfig, RigModel
 from .postprocess import densify, postprocess
 from .targets import TRAIN_AUGMENT, Targets, make_targets
 from .weights_io import load_weights, save_sharded
@@ -40,6 +43,34 @@ from .weights_io import load_weights, save_sharded
 VAL_SEED = 10**9
 SKELETON_NOISE = 0.02  # std (normalised units) of the skeleton the weight decoder trains on
 PARENT_NOISE = 0.02  # std of the parent values the bone decoder is teacher-forced with
+#: A frame within this angle of the true one counts as right for the critic.
+CRITIC_RIGHT = math.radians(35.0)
+#: Validation of the critic: the true frame, then back to front, upside down, on its side.
+CRITIC_CHECKS = (
+    torch.eye(3),
+    torch.diag(torch.tensor([-1.0, 1.0, -1.0])),
+    torch.diag(torch.tensor([1.0, -1.0, -1.0])),
+    torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+)
+
+
+def critic_batch(t: Targets, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Critic examples from one batch: each sample's uniform points once near its working
+    frame (turned by up to 30°) and once turned away, half of those by a uniformly random
+    rotation and half by one of the 23 axis turns (the upside-down, back-to-front and
+    lying-down frames the inference search offers) plus up to 20°.
+
+    Returns points (2B, N, 3) and labels (2B,) (1 = within ``CRITIC_RIGHT`` of the frame).
+    """
+    x = t.coarse_points @ t.coarse_rotation.transpose(1, 2)  # uniform points in W
+    b, dev = x.shape[0], x.device
+    near = small_rotation(b, math.radians(30.0), device=dev, generator=generator)
+    turns = axis_turns().to(dev)[torch.randint(1, 24, (b,), device=dev, generator=generator)]
+    turned = turns @ small_rotation(b, math.radians(20.0), device=dev, generator=generator)
+    uniform = random_rotation(b, generator=generator, device=dev)
+    away = torch.where((torch.rand(b, device=dev, generator=generator) < 0.5)[:, None, None], turned, uniform)
+    rot = torch.cat([near, away])
+    return torch.cat([x, x]) @ rot.transpose(1, 2), (rotation_angle(rot) < CRITIC_RIGHT).float()
 
 
 class TrainStep(nn.Module):
@@ -49,10 +80,11 @@ class TrainStep(nn.Module):
     stage untouched); or ``"weights"``, where the shape encoder and bone decoder are
     frozen and run free, as at inference, and the weight decoder learns on the skeleton
     the network itself predicts (so it absorbs the bone decoder's errors instead of
-    trusting segment distances that are off by a few percent).
+    trusting segment distances that are off by a few percent); or ``"critic"``, the frame
+    critic alone on the frozen fine encoder (:func:`critic_batch`).
     """
 
-    PARTS = ("all", "coarse", "weights")
+    PARTS = ("all", "coarse", "weights", "critic")
 
     def __init__(self, model: RigModel, part: str = "all") -> None:
         super().__init__()
@@ -60,11 +92,22 @@ class TrainStep(nn.Module):
             raise ValueError(f"part must be one of {self.PARTS}, not {part!r}")
         self.model = model
         self.part = part
-        prefix = {"all": "", "coarse": "coarse.", "weights": "fine.weights."}[part]
+        if part == "critic" and model.critic is None:
+            model.cfg = dataclasses.replace(model.cfg, critic=True)
+            model.critic = FrameCritic(model.cfg.fine.width, model.cfg.fine.heads).to(
+                next(model.parameters()).device
+            )
+        prefix = {"all": "", "coarse": "coarse.", "weights": "fine.weights.", "critic": "critic."}[part]
         for name, param in model.named_parameters():
             param.requires_grad_(name.startswith(prefix))
 
     def forward(self, t: Targets) -> dict[str, torch.Tensor]:
+        if self.part == "critic":
+            x, right = critic_batch(t)
+            with torch.no_grad():
+                lat = self.model.fine.encoder(x, None)
+            logits = self.model.critic(lat)
+            return {"critic": nn.functional.binary_cross_entropy_with_logits(logits, right)}
         if self.part != "weights":
             heads, frame = self.model.coarse(t.coarse_points)
             with torch.autocast(t.points.device.type, enabled=False):
@@ -98,7 +141,13 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
-        return metrics(frame.float(), out.float(), w, t)
+        m = metrics(frame.float(), out.float(), w, t)
+    if model.critic is not None:
+        # Share of samples whose true frame outscores the three hard wrong ones.
+        x = t.coarse_points @ t.coarse_rotation.transpose(1, 2)
+        scores = [model.critic(model.fine.encoder(x @ r.T.to(x), None)) for r in CRITIC_CHECKS]
+        m["critic_acc"] = (torch.stack(scores[1:]).amax(0) < scores[0]).float()
+    return m
 
 
 def lr_at(progress: float, base: float, warmup: float) -> float:
@@ -201,7 +250,9 @@ def main(argv: list[str] | None = None) -> None:
     variety = {"hand_share": args.hand_share, **_variety(args.variety)}
     uniform = args.pool - round(args.hand_share * args.pool)
     amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda")
-    nc, nf = cfg.coarse.num_points, cfg.fine.num_points
+    nf = cfg.fine.num_points
+    # The critic reads the fine encoder on uniform points, which it takes from the coarse sample.
+    nc = nf if args.part == "critic" else cfg.coarse.num_points
 
     val_set = (
         [
@@ -216,6 +267,8 @@ def main(argv: list[str] | None = None) -> None:
     curve = out_dir / "curve.csv"
     fields = ["step", "samples", "minutes", "lr", "loss", "joint_pct", "rest_joint_pct", "weight_err",
               "pose_to_rest_pct", "frame_deg", "samples_per_s"]  # fmt: skip
+    if cfg.critic:
+        fields.insert(-1, "critic_acc")
 
     def validate(loss: float, rate: float, lr: float) -> None:
         model.eval()
