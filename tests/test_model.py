@@ -156,8 +156,8 @@ def test_critic_batch_labels_match_the_turn_of_each_copy(capsules):
 
 
 def test_frame_search_follows_the_critic(capsules):
-    """The critic vetoes candidate frames: the search keeps to those it calls right, and
-    takes its favourite when it calls none right."""
+    """The critic vetoes candidate frames: whatever the skeleton fit says, the search keeps
+    to the candidates it scores within CRITIC_MARGIN of its favourite."""
     torch.manual_seed(0)
     model = RigModel(dataclasses.replace(TINY, critic=True)).eval()
     pts = capsules["points"][1]
@@ -171,15 +171,17 @@ def test_frame_search_follows_the_critic(capsules):
         def forward(self, latents: torch.Tensor) -> torch.Tensor:
             return self.logits
 
-    def frame_when(favourite: int, called_right: bool) -> torch.Tensor:
-        logits = -1.0 - torch.arange(25.0)  # (25,) the coarse frame, then the 24 axis turns
-        logits[favourite] = 1.0 if called_right else -0.5
+    def frame_when(favoured: list[int]) -> torch.Tensor:
+        logits = torch.full((25,), -10.0)  # the coarse frame, then the 24 axis turns
+        logits[favoured] = 1.0
         model.critic = Fixed(logits)
         return rigger.frame(pts)[2]
 
-    for k in (7, 12):
-        torch.testing.assert_close(frame_when(k, True), frame_when(k, False), atol=1e-6, rtol=0)
-    assert (frame_when(7, True) - frame_when(12, True)).abs().max() > 0.5
+    picks = [frame_when([k]) for k in (7, 12)]
+    assert (picks[0] - picks[1]).abs().max() > 0.5
+    # Of two frames the critic allows, the search takes one of them.
+    both = frame_when([7, 12])
+    assert min((both - p).abs().max() for p in picks) < 1e-6
 
 
 def test_bone_decoder_attends_only_to_ancestors(tiny_model):

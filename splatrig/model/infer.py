@@ -49,6 +49,8 @@ FLOOR_QUANTILE = 0.002
 
 AXIS_TURNS = axis_turns()
 QUERY_CHUNK = 32768
+#: Candidate frames whose critic logit is this far below the best one's are ruled out.
+CRITIC_MARGIN = 1.0
 
 
 @dataclass
@@ -106,7 +108,7 @@ class Rigger:
         (``search``): the fine stage predicts a skeleton in each, and the frame whose
         skeleton lies closest to the points (mean distance from a point to its nearest bone
         segment) wins, among those that the frame critic (where the weights have one)
-        calls upright and facing forward. Every candidate comes from the shape itself, so
+        scores within ``CRITIC_MARGIN`` of its favourite. Every candidate comes from the shape itself, so
         the result turns with the input (equivariance).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
@@ -132,13 +134,11 @@ class Rigger:
             critic = None if self.model.critic is None else self.model.critic(lat).float()
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
-        if critic is None:
-            best = int(fit.argmin())
-        elif (critic > 0).any():
-            # Of the frames the critic calls right, the one whose skeleton fits best.
-            best = int(torch.where(critic > 0, fit, torch.inf).argmin())
-        else:
-            best = int(critic.argmax())
+        if critic is not None:
+            # The critic rules out the clearly wrong frames (lying down, mostly); it is less
+            # sure of front against back, so the skeleton fit decides among the rest.
+            fit = torch.where(critic >= critic.max() - CRITIC_MARGIN, fit, torch.inf)
+        best = int(fit.argmin())
         if best == 0:
             return centre[0], scale[0], m, rough
         return centre[0], scale[0], cands[best], bones.posed_heads[best]
