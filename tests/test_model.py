@@ -157,7 +157,7 @@ def test_critic_batch_labels_match_the_turn_of_each_copy(capsules):
 
 def test_frame_search_follows_the_critic(capsules):
     """The critic vetoes candidate frames: whatever the skeleton fit says, the search keeps
-    to the candidates it scores within CRITIC_MARGIN of its favourite."""
+    to the candidates it does not call wrong by more than CRITIC_MARGIN below its favourite."""
     torch.manual_seed(0)
     model = RigModel(dataclasses.replace(TINY, critic=True)).eval()
     pts = capsules["points"][1]
@@ -182,6 +182,13 @@ def test_frame_search_follows_the_critic(capsules):
     # Of two frames the critic allows, the search takes one of them.
     both = frame_when([7, 12])
     assert min((both - p).abs().max() for p in picks) < 1e-6
+    # A frame the critic does not call wrong is never vetoed, however far below its favourite.
+    logits = torch.full((25,), 0.5)
+    logits[7] = 10.0
+    model.critic = None
+    free = rigger.frame(pts)[2]
+    model.critic = Fixed(logits)
+    torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-6, rtol=0)
 
 
 def test_bone_decoder_attends_only_to_ancestors(tiny_model):

@@ -49,7 +49,8 @@ FLOOR_QUANTILE = 0.002
 
 AXIS_TURNS = axis_turns()
 QUERY_CHUNK = 32768
-#: Candidate frames whose critic logit is this far below the best one's are ruled out.
+#: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
+#: favourite is ruled out.
 CRITIC_MARGIN = 1.0
 
 
@@ -108,7 +109,7 @@ class Rigger:
         (``search``): the fine stage predicts a skeleton in each, and the frame whose
         skeleton lies closest to the points (mean distance from a point to its nearest bone
         segment) wins, among those that the frame critic (where the weights have one)
-        scores within ``CRITIC_MARGIN`` of its favourite. Every candidate comes from the shape itself, so
+        does not veto (see ``CRITIC_MARGIN``). Every candidate comes from the shape itself, so
         the result turns with the input (equivariance).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
@@ -135,9 +136,11 @@ class Rigger:
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
         if critic is not None:
-            # The critic rules out the clearly wrong frames (lying down, mostly); it is less
-            # sure of front against back, so the skeleton fit decides among the rest.
-            fit = torch.where(critic >= critic.max() - CRITIC_MARGIN, fit, torch.inf)
+            # The critic vetoes only frames it calls wrong *and* scores well below its
+            # favourite (lying down, mostly); it is far less sure of front against back,
+            # so the skeleton fit decides among the rest.
+            vetoed = (critic < 0) & (critic < critic.max() - CRITIC_MARGIN)
+            fit = torch.where(vetoed, torch.inf, fit)
         best = int(fit.argmin())
         if best == 0:
             return centre[0], scale[0], m, rough
