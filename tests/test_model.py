@@ -364,3 +364,28 @@ def test_rig_command_batches_past_failures(tmp_path, tiny_model, capsules):
     assert rig.num_points == len(capsules["points"][0])
     assert (tmp_path / "rest" / "good_rest.ply").exists()
     assert not (out / "tiny.rig.safetensors").exists() and not (out / "broken.rig.safetensors").exists()
+
+
+def test_training_resumes_into_a_critic_run(tmp_path):
+    """Train a tiny network on capsules for a moment, then add and train the critic alone
+    from its exported shards: the critic's own metric is logged, everything else is frozen
+    (the same validation scores as a second critic run) and the export carries the critic."""
+    from splatrig.model import train
+
+    common = ["--asset", "none", "--generator", "capsule_character:CapsuleGenerator", "--batch", "2",
+              "--pool", "512", "--splat-share", "0", "--val-every", "1", "--val-batches", "1"]  # fmt: skip
+    train.main([*common, "--out", str(tmp_path / "a"), "--config", TINY.to_json(), "--budget-min", "0.005",
+                "--export", str(tmp_path / "a" / "w")])  # fmt: skip
+    shards = sorted(str(p) for p in (tmp_path / "a").glob("w.*.safetensors"))
+    rows = []
+    for run in ("b", "c"):
+        train.main([*common, "--out", str(tmp_path / run), "--init", *shards, "--part", "critic",
+                    "--budget-min", "0.005", "--export", str(tmp_path / run / "w")])  # fmt: skip
+        rows.append((tmp_path / run / "curve.csv").read_text().splitlines())
+    header = rows[0][0].split(",")
+    assert "critic_acc" in header
+    frozen = [header.index(k) for k in ("joint_pct", "weight_err", "pose_to_rest_pct")]
+    first = [[r.split(",")[i] for i in frozen] for r in (rows[0][1], rows[1][1])]
+    assert first[0] == first[1]
+    model, _ = load_weights(sorted((tmp_path / "b").glob("w.*.safetensors")))
+    assert model.critic is not None and model.cfg.critic

@@ -235,8 +235,8 @@ def main(argv: list[str] | None = None) -> None:
             state = {k: notes.get(k, v) for k, v in state.items()}
     else:
         model = RigModel(NetConfig.from_json(args.config) if args.config else NetConfig()).to(device)
-    cfg = model.cfg
     step_fn = TrainStep(model, part=args.part)
+    cfg = model.cfg  # after TrainStep, which may add the critic
     trained = [q for q in model.parameters() if q.requires_grad]
     opt = torch.optim.AdamW(trained, lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
     if ckpt_path.exists():
@@ -254,16 +254,13 @@ def main(argv: list[str] | None = None) -> None:
     # The critic reads the fine encoder on uniform points, which it takes from the coarse sample.
     nc = nf if args.part == "critic" else cfg.coarse.num_points
 
-    val_set = (
-        [
-            make_targets(
-                gen.sample(args.batch, args.pool, seed=VAL_SEED + i, **variety), nc, nf, None, None, uniform
-            )
-            for i in range(args.val_batches)
-        ]
-        if rank == 0
-        else []
-    )
+    def val_batch(i: int) -> Targets:
+        # Seeded sub-sampling too, so that every call of a run scores the very same points.
+        rng = torch.Generator(device).manual_seed(VAL_SEED + i)
+        sample = gen.sample(args.batch, args.pool, seed=VAL_SEED + i, **variety)
+        return make_targets(sample, nc, nf, None, rng, uniform)
+
+    val_set = [val_batch(i) for i in range(args.val_batches)] if rank == 0 else []
     curve = out_dir / "curve.csv"
     fields = ["step", "samples", "minutes", "lr", "loss", "joint_pct", "rest_joint_pct", "weight_err",
               "pose_to_rest_pct", "frame_deg", "samples_per_s"]  # fmt: skip
