@@ -10,7 +10,7 @@ import torch
 from capsule_character import capsule_batch
 
 from splatrig.model import geometry as G
-from splatrig.model.infer import FLOOR_QUANTILE, Rigger, ShapeInput
+from splatrig.model.infer import FLOOR_QUANTILE, Rigger, ShapeInput, mirror_disagreement
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
 from splatrig.model.losses import pose_to_rest_points
 from splatrig.model.network import NetConfig, RigModel, StageConfig
@@ -191,6 +191,19 @@ def test_frame_search_follows_the_critic(capsules):
     torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-6, rtol=0)
 
 
+def test_mirror_disagreement_is_zero_only_for_a_true_mirror_image():
+    from splatrig.skeleton import BONE_INDEX, TEMPLATE_HEADS
+
+    heads = torch.as_tensor(TEMPLATE_HEADS, dtype=torch.float32).clone()
+    heads[BONE_INDEX["LeftHand"], 1] += 0.1  # raise the left hand: no longer symmetric
+    # The mirror image, built by name: x -> -x, each Left bone where its Right twin was.
+    twin = {n: n.replace("Left", "@").replace("Right", "Left").replace("@", "Right") for n in BONE_NAMES}
+    image = torch.stack([heads[BONE_INDEX[twin[n]]] for n in BONE_NAMES]) * torch.tensor([-1.0, 1.0, 1.0])
+    got = mirror_disagreement(torch.stack([heads, heads]), torch.stack([image, heads]))
+    torch.testing.assert_close(got[0], torch.tensor(0.0), atol=1e-6, rtol=0)
+    assert got[1] > 0.1 / NUM_BONES  # the raised hand is seen on the wrong side
+
+
 def test_bone_decoder_attends_only_to_ancestors(tiny_model):
     """Level-by-level decoding equals one teacher-forced pass fed its own outputs, and a
     bone's output does not change when a non-ancestor's parent input changes."""
@@ -357,7 +370,18 @@ def test_rig_command_batches_past_failures(tmp_path, tiny_model, capsules):
     (inputs / "broken.obj").write_text("not a mesh")
     out = tmp_path / "rigs"
     code = main(
-        ["rig", str(inputs), "-o", str(out), "--weights", str(weights), "--rest-out", str(tmp_path / "rest")]
+        # An untrained network: whether it passes the humanoid check is luck, not the point here.
+        [
+            "rig",
+            str(inputs),
+            "-o",
+            str(out),
+            "--weights",
+            str(weights),
+            "--rest-out",
+            str(tmp_path / "rest"),
+            "--no-humanoid-check",
+        ]  # fmt: skip
     )
     assert code == 1  # two of three failed, the batch went on
     rig = load_rig(out / "good.rig.safetensors")

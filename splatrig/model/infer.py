@@ -24,7 +24,7 @@ import torch
 from ..errors import SplatrigError
 from ..gaussians import Gaussians
 from ..rigfile import Rig
-from ..skeleton import NUM_LEVELS, PARENTS
+from ..skeleton import MIRROR, NUM_LEVELS, PARENTS
 from .geometry import (
     axis_turns,
     centre_and_scale,
@@ -49,9 +49,23 @@ FLOOR_QUANTILE = 0.002
 
 AXIS_TURNS = axis_turns()
 QUERY_CHUNK = 32768
+#: The frame search's mirror check: how many of the best-fitting candidates it runs on,
+#: and the weight of its disagreement (normalised units, like the fit) in their score.
+MIRROR_TOP = 6
+MIRROR_WEIGHT = 0.1
+#: Left-right mirror of the working frame (left = +x).
+MIRROR_X = torch.tensor([-1.0, 1.0, 1.0])
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
 #: favourite is ruled out.
 CRITIC_MARGIN = 1.0
+
+
+def mirror_disagreement(heads: torch.Tensor, heads_of_mirror: torch.Tensor) -> torch.Tensor:
+    """(K, 52, 3) bone heads predicted for K inputs and (K, 52, 3) for the same inputs
+    mirrored left-right in the working frame -> (K,) mean distance between the second and
+    the mirror image of the first (x -> -x, each bone swapped for its other-side twin)."""
+    image = heads[:, torch.as_tensor(MIRROR, device=heads.device)] * MIRROR_X.to(heads)
+    return (image - heads_of_mirror).norm(dim=-1).mean(-1)
 
 
 @dataclass
@@ -109,7 +123,8 @@ class Rigger:
         (``search``): the fine stage predicts a skeleton in each, and the frame whose
         skeleton lies closest to the points (mean distance from a point to its nearest bone
         segment) wins, among those that the frame critic (where the weights have one)
-        does not veto (see ``CRITIC_MARGIN``). Every candidate comes from the shape itself, so
+        does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
+        check added to the fit of the ``MIRROR_TOP`` best. Every candidate comes from the shape itself, so
         the result turns with the input (equivariance).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
@@ -141,7 +156,15 @@ class Rigger:
             # so the skeleton fit decides among the rest.
             vetoed = (critic < 0) & (critic < critic.max() - CRITIC_MARGIN)
             fit = torch.where(vetoed, torch.inf, fit)
-        best = int(fit.argmin())
+        # Mirror check of the best fits: in the right frame the network's skeleton of the
+        # input mirrored left-right (x -> -x) is the mirror image of its skeleton, bones
+        # swapped side for side; upside down or lying, where the mirror plane is wrong, the
+        # two disagree. A tie-breaker between frames of near-equal fit.
+        top = fit.argsort()[:MIRROR_TOP]
+        with self.amp:
+            mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
+        disagree = mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads)
+        best = int(top[(fit[top] + MIRROR_WEIGHT * disagree).argmin()])
         if best == 0:
             return centre[0], scale[0], m, rough
         return centre[0], scale[0], cands[best], bones.posed_heads[best]
