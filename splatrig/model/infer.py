@@ -124,8 +124,8 @@ class Rigger:
         skeleton lies closest to the points (mean distance from a point to its nearest bone
         segment) wins, among those that the frame critic (where the weights have one)
         does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
-        check added to the fit of the ``MIRROR_TOP`` best. Every candidate comes from the shape itself, so
-        the result turns with the input (equivariance).
+        check added to the fit of the ``MIRROR_TOP`` best. Every candidate comes from the
+        shape itself, so the result turns with the input (equivariance).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
