@@ -103,8 +103,7 @@ def small_rotation(
     return torch.eye(3, device=device) + s * k + (1 - c) * (k @ k)
 
 
-def axis_turns() -> torch.Tensor:
-    """(24, 3, 3) the proper rotations that permute and flip the coordinate axes (identity first)."""
+def _axis_turns() -> torch.Tensor:
     out = []
     for perm in itertools.permutations(range(3)):
         for signs in itertools.product((1.0, -1.0), repeat=3):
@@ -113,6 +112,10 @@ def axis_turns() -> torch.Tensor:
             if torch.det(r) > 0:
                 out.append(r)
     return torch.stack(out)
+
+
+#: (24, 3, 3) the proper rotations that permute and flip the coordinate axes (identity first).
+AXIS_TURNS = _axis_turns()
 
 
 def rotation_angle(r: torch.Tensor) -> torch.Tensor:

@@ -26,7 +26,7 @@ from ..gaussians import Gaussians
 from ..rigfile import Rig
 from ..skeleton import MIRROR, NUM_LEVELS, PARENTS
 from .geometry import (
-    axis_turns,
+    AXIS_TURNS,
     centre_and_scale,
     hand_focus_indices,
     orient_normals,
@@ -47,7 +47,6 @@ MAX_SHAPE_POINTS = 32768
 FLOOR_QUANTILE = 0.002
 
 
-AXIS_TURNS = axis_turns()
 QUERY_CHUNK = 32768
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.

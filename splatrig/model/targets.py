@@ -67,6 +67,11 @@ class Targets:
     rest_points: torch.Tensor  # (B, N, 3) rest frame
     height: torch.Tensor  # (B,) rest-pose height, normalised units
 
+    @property
+    def coarse_points_w(self) -> torch.Tensor:
+        """(B, Nc, 3) the coarse stage's uniform points in the true working frame."""
+        return self.coarse_points @ self.coarse_rotation.transpose(1, 2)
+
 
 def _rotate(x: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
     """(B, ..., 3) points by (B, 3, 3) rotations: ``r @ x``."""

@@ -33,7 +33,7 @@ import torch.distributed as dist
 from torch import nn
 
 from ..factory.splats import sample_splats
-from .geometry import axis_turns, random_rotation, rotation_angle, small_rotation
+from .geometry import AXIS_TURNS, random_rotation, rotation_angle, small_rotation
 from .losses import coarse_loss, fine_loss, metrics
 from .network import POSED_HEAD, POSED_TAIL, FrameCritic, NetConfig, RigModel
 from .postprocess import densify, postprocess
@@ -62,10 +62,10 @@ def critic_batch(t: Targets, generator: torch.Generator | None = None) -> tuple[
 
     Returns points (2B, N, 3) and labels (2B,) (1 = within ``CRITIC_RIGHT`` of the frame).
     """
-    x = t.coarse_points @ t.coarse_rotation.transpose(1, 2)  # uniform points in W
+    x = t.coarse_points_w
     b, dev = x.shape[0], x.device
     near = small_rotation(b, math.radians(30.0), device=dev, generator=generator)
-    turns = axis_turns().to(dev)[torch.randint(1, 24, (b,), device=dev, generator=generator)]
+    turns = AXIS_TURNS.to(dev)[torch.randint(1, 24, (b,), device=dev, generator=generator)]
     turned = turns @ small_rotation(b, math.radians(20.0), device=dev, generator=generator)
     uniform = random_rotation(b, generator=generator, device=dev)
     away = torch.where((torch.rand(b, device=dev, generator=generator) < 0.5)[:, None, None], turned, uniform)
@@ -144,7 +144,7 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
         m = metrics(frame.float(), out.float(), w, t)
     if model.critic is not None:
         # Share of samples whose true frame outscores the three hard wrong ones.
-        x = t.coarse_points @ t.coarse_rotation.transpose(1, 2)
+        x = t.coarse_points_w
         scores = [model.critic(model.fine.encoder(x @ r.T.to(x), None)) for r in CRITIC_CHECKS]
         m["critic_acc"] = (torch.stack(scores[1:]).amax(0) < scores[0]).float()
     return m
@@ -195,8 +195,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--part",
         choices=TrainStep.PARTS,
         default="all",
-        help="what learns: everything, the coarse stage alone, or the weight decoder alone "
-        "(on the network's own predicted skeleton)",
+        help="what learns: everything, the coarse stage alone, the weight decoder alone "
+        "(on the network's own predicted skeleton), or the frame critic alone (added if missing)",
     )
     return p.parse_args(argv)
 
