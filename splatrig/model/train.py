@@ -176,6 +176,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--splat-share", type=float, default=0.3, help="share of batches made capture-like splats (splatify)"
     )
     p.add_argument("--reuse", type=int, default=1, help="steps per generated batch (fresh augmentation each)")
+    p.add_argument(
+        "--data-seed", type=int, default=0, help="first factory seed (a fine-tune sees new characters)"
+    )
     p.add_argument("--lr", type=float, default=5e-4)
     p.add_argument("--warmup", type=float, default=0.04, help="share of the budget")
     p.add_argument("--val-every", type=int, default=250)
@@ -301,7 +304,7 @@ def main(argv: list[str] | None = None) -> None:
         for g in opt.param_groups:
             g["lr"] = lr
         if batch is None or state["step"] % args.reuse == 0:
-            seed = state["step"] * world + rank
+            seed = args.data_seed + state["step"] * world + rank
             if random.Random(seed).random() < args.splat_share:
                 # Capture-like splats; the fine stage's hand cubes then draw on them, as at inference.
                 batch, batch_uniform = sample_splats(gen, args.batch, args.pool, seed=seed, **variety), None
