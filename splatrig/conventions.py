@@ -6,6 +6,8 @@
 * **Canonical frame** (the rest pose of every rig): right-handed, **+Y up**, the
   character faces **+Z**, its left hand points to **+X** (the glTF convention).
   Inputs come in any frame; a rig stores the similarity ``canonical_from_input``.
+  Where the user knows an input's up direction, it is named as an axis (``"+y"``,
+  ``"-z"``) or three numbers (:func:`axis_vector`).
 * **Units**: canonical space keeps the input's length unit (scale 1 unless the user
   asks otherwise); the rig records the unit name. Motion clips are rescaled by leg
   length, so no absolute unit is ever assumed.
@@ -18,11 +20,35 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 UP = np.array([0.0, 1.0, 0.0])
 FORWARD = np.array([0.0, 0.0, 1.0])
 LEFT = np.array([1.0, 0.0, 0.0])
+
+
+def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
+    """``"+y"``, ``"y"``, ``"-z"``, ``"0,0,1"`` or three numbers -> (3,) unit vector.
+
+    Raises ValueError (with the accepted forms) for anything else.
+    """
+    if isinstance(spec, str):
+        text = spec.strip().lower()
+        if text.lstrip("+-") in ("x", "y", "z") and len(text) <= 2:
+            v = np.eye(3)["xyz".index(text[-1])] * (-1.0 if text.startswith("-") else 1.0)
+            return v
+        parts = text.replace(",", " ").split()
+    else:
+        parts = list(spec)
+    try:
+        v = np.array([float(p) for p in parts], dtype=np.float64)
+    except (TypeError, ValueError):
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
+        raise ValueError(f"an up direction is +x/-x/+y/-y/+z/-z or three numbers, not {spec!r}")
+    return v / np.linalg.norm(v)
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:

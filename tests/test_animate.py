@@ -310,9 +310,13 @@ def test_cli_without_rig(tmp_path, monkeypatch, capsys):
     from splatrig.rigfile import load_rig
 
     kept = tmp_path / "kept.rig.safetensors"
-    monkeypatch.setattr(splatrig, "rig", lambda character, **kw: (load_rig(kept), None), raising=False)
-    assert main([*args, "--out", str(tmp_path / "o2")]) == 0
+    calls = []
+    monkeypatch.setattr(
+        splatrig, "rig", lambda character, **kw: calls.append(kw) or (load_rig(kept), None), raising=False
+    )
+    assert main([*args, "--out", str(tmp_path / "o2"), "--up", "+z"]) == 0
     assert (tmp_path / "o2" / "a.rig.safetensors").exists()
+    assert calls[0]["up"] == "+z"  # the up hint reaches the rigging
     assert len(list((tmp_path / "o2").glob("frame_*.ply"))) == 6
 
 

@@ -191,6 +191,54 @@ def test_frame_search_follows_the_critic(capsules):
     torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-6, rtol=0)
 
 
+def test_upright_frames_keep_the_up_axis_and_step_the_yaw():
+    pca = G.random_rotation(1, torch.Generator().manual_seed(3))[0].double()
+    up = torch.tensor([0.3, -1.0, 0.4], dtype=torch.float64)
+    # The first facing lies along up (almost), so the thinnest axis is taken instead.
+    facings = torch.stack([up + torch.tensor([0.0, 0.0, 0.1]).double(), pca[:, 2], pca[:, 1]])
+    frames = G.upright_frames(up, facings, num_yaws=12)
+    assert frames.shape == (12, 3, 3)
+    torch.testing.assert_close(frames @ frames.transpose(1, 2), torch.eye(3).double().expand(12, 3, 3))
+    torch.testing.assert_close(torch.det(frames), torch.ones(12).double())
+    unit = up / up.norm()
+    torch.testing.assert_close(frames[:, 1], unit.expand(12, 3))  # W's +y is the hint
+    # The first faces the thinnest axis (made perpendicular to up); the facings step by 30°.
+    thin = pca[:, 2] - (pca[:, 2] @ unit) * unit
+    assert float(frames[0, 2] @ thin / thin.norm()) > 1 - 1e-9
+    steps = (frames[:, 2] * frames.roll(-1, 0)[:, 2]).sum(-1)
+    torch.testing.assert_close(steps, torch.full((12,), np.cos(np.pi / 6)).double())
+
+
+def test_frame_search_keeps_to_an_up_hint(tiny_model, capsules):
+    """Whatever an (untrained) network says, a hinted search picks a frame whose up is the
+    hint, for each of six opposite hints (no single frame could be near them all)."""
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][1]
+    for axis in torch.eye(3):
+        for up in (axis, -axis):
+            m = rigger.frame(pts, up=up)[2]
+            assert float(m[1] @ up) > np.cos(np.radians(30.0)) - 1e-5
+
+
+def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
+    from splatrig.conventions import axis_vector
+    from splatrig.errors import SplatrigError
+    from splatrig.model.infer import rig
+
+    np.testing.assert_allclose(axis_vector("+y"), [0, 1, 0])
+    np.testing.assert_allclose(axis_vector("-Z"), [0, 0, -1])
+    np.testing.assert_allclose(axis_vector("x"), [1, 0, 0])
+    np.testing.assert_allclose(axis_vector("0, 3, 4"), [0, 0.6, 0.8])
+    np.testing.assert_allclose(axis_vector([0, 0, 2]), [0, 0, 1])
+    for bad in ("up", "+w", "1,2", "0,0,0", "nan,1,0", [1, 2]):
+        with pytest.raises(ValueError, match="up direction"):
+            axis_vector(bad)
+    path = tmp_path / "never_read.ply"
+    with pytest.raises(SplatrigError, match="up direction") as e:
+        rig(path, up="sideways")
+    assert e.value.path == str(path)  # refused before the file is even opened
+
+
 def test_mirror_disagreement_is_zero_only_for_a_true_mirror_image():
     from splatrig.skeleton import BONE_INDEX, TEMPLATE_HEADS
 
@@ -413,3 +461,21 @@ def test_training_resumes_into_a_critic_run(tmp_path):
     assert first[0] == first[1]
     model, _ = load_weights(sorted((tmp_path / "b").glob("w.*.safetensors")))
     assert model.critic is not None and model.cfg.critic
+
+
+def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
+    from splatrig.cli import main
+    from splatrig.gaussians import Gaussians, save_ply
+    from splatrig.rigfile import load_rig
+
+    weights = tmp_path / "w.safetensors"
+    save_weights(tiny_model, weights)
+    src = tmp_path / "good.ply"
+    save_ply(Gaussians.from_arrays(capsules["points"][0].numpy()), src)
+    base = ["rig", str(src), "--weights", str(weights), "--no-humanoid-check", "-o"]
+    assert main([*base, str(tmp_path / "bad.rig.safetensors"), "--up", "sideways"]) == 1
+    assert "up direction" in capsys.readouterr().out
+    assert not (tmp_path / "bad.rig.safetensors").exists()
+    # (--up=-z: argparse would read a bare "-z" as an option.)
+    assert main([*base, str(tmp_path / "z.rig.safetensors"), "--up=-z"]) == 0
+    assert load_rig(tmp_path / "z.rig.safetensors").num_points == len(capsules["points"][0])

@@ -29,6 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"rig file, or a folder holding NAME{RIG_SUFFIX} per input; default: NAME{RIG_SUFFIX} "
         "beside the input, else rig it automatically (splatrig.rig) when available",
     )
+    p.add_argument(
+        "--up", metavar="AXIS", help="when rigging automatically: the inputs' up direction (see splatrig rig)"
+    )
     p.add_argument("--start", type=int, default=0, help="first output frame (after --fps resampling)")
     p.add_argument("--stop", type=int, default=None, help="end output frame (exclusive)")
     p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
@@ -77,9 +80,12 @@ def expand_inputs(spec: str) -> list[Path]:
     return found
 
 
-def find_rig(inp: Path, character, rig_arg: str | None, out_dir: Path, single: bool, device: str):
+def find_rig(
+    inp: Path, character, rig_arg: str | None, out_dir: Path, single: bool, device: str, up: str | None = None
+):
     """The rig for ``inp``: the given file, ``NAME.rig.safetensors`` in a given folder or
-    beside the input, else :func:`splatrig.rig` on the loaded ``character`` (saved to ``out_dir``)."""
+    beside the input, else :func:`splatrig.rig` on the loaded ``character`` (``up`` hint;
+    saved to ``out_dir``)."""
     import splatrig
 
     from ..errors import SplatrigError
@@ -103,7 +109,7 @@ def find_rig(inp: Path, character, rig_arg: str | None, out_dir: Path, single: b
         raise SplatrigError(
             "no rig given (--rig) or found beside the input, and automatic rigging is not available", inp
         )
-    result = auto(character, device=device, rest=False)
+    result = auto(character, device=device, rest=False, up=up)
     rig = result[0] if isinstance(result, tuple) else result
     if not isinstance(rig, Rig):
         raise SplatrigError(f"splatrig.rig returned {type(rig).__name__}, not a Rig", inp)
@@ -133,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         out_dir = out_root if single else out_root / inp.stem
         try:
             character = load_input(inp)
-            rig = find_rig(inp, character, args.rig, out_dir, single, args.device)
+            rig = find_rig(inp, character, args.rig, out_dir, single, args.device, args.up)
             clip = retarget(
                 motion,
                 rig.rest_heads,

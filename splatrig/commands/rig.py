@@ -21,6 +21,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", help="network weights (default: the shipped ones)")
     p.add_argument("--seed", type=int, default=0, help="point-sampling seed (rigs are reproducible)")
     p.add_argument(
+        "--up",
+        metavar="AXIS",
+        help="the inputs' up direction where known (+y for glTF/VRM, +z for Z-up captures, --up=-y, "
+        "or x,y,z): only the facing is then searched; default: any orientation",
+    )
+    p.add_argument(
         "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"
     )
 
@@ -91,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 rest=rest_path is not None,
                 check_humanoid=not args.no_humanoid_check,
+                up=args.up,
             )
             save_rig(rig, rig_path)
             if rest_path is not None:

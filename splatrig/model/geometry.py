@@ -8,6 +8,7 @@ dtype and device. Lengths are in whatever unit the caller passes; the network wo
 from __future__ import annotations
 
 import itertools
+import math
 
 import torch
 import torch.nn.functional as F
@@ -116,6 +117,32 @@ def _axis_turns() -> torch.Tensor:
 
 #: (24, 3, 3) the proper rotations that permute and flip the coordinate axes (identity first).
 AXIS_TURNS = _axis_turns()
+
+
+def upright_frames(up: torch.Tensor, facings: torch.Tensor, num_yaws: int = 12) -> torch.Tensor:
+    """Working frames whose +y is the given up direction, at ``num_yaws`` even turns about it.
+
+    The first faces (+z) the first of ``facings`` that does not lie along ``up`` (within
+    about 17°), made perpendicular to it; the others are turned from it about ``up``.
+
+    Args:
+        up: (3,) the input frame's up direction (any length).
+        facings: (K, 3) preferred facing directions, best first (e.g. the shape's
+            thinnest principal axis, then its middle one).
+
+    Returns:
+        (num_yaws, 3, 3) rotations input -> W (rows: W's x, y, z in the input frame).
+    """
+    y = F.normalize(up.to(facings), dim=0)
+    flat = facings - (facings @ y)[:, None] * y
+    lengths = flat.norm(dim=-1) / facings.norm(dim=-1).clamp_min(1e-12)
+    z = F.normalize(flat[int(torch.nonzero(lengths > 0.3)[0, 0])], dim=0)
+    base = torch.stack([torch.linalg.cross(y, z), y, z])
+    angle = torch.arange(num_yaws, device=facings.device, dtype=facings.dtype) * (2 * math.pi / num_yaws)
+    c, s = torch.cos(angle), torch.sin(angle)
+    yaw = torch.zeros(num_yaws, 3, 3, device=facings.device, dtype=facings.dtype)
+    yaw[:, 0, 0], yaw[:, 0, 2], yaw[:, 1, 1], yaw[:, 2, 0], yaw[:, 2, 2] = c, s, 1, -s, c
+    return yaw @ base
 
 
 def rotation_angle(r: torch.Tensor) -> torch.Tensor:

@@ -15,12 +15,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from ..conventions import axis_vector
 from ..errors import SplatrigError
 from ..gaussians import Gaussians
 from ..rigfile import Rig
@@ -33,6 +35,7 @@ from .geometry import (
     pca_frame,
     rotation_from_6d,
     segment_features,
+    upright_frames,
 )
 from .humanoid import require_humanoid
 from .network import ROT6D, BoneOutputs, RigModel
@@ -52,11 +55,16 @@ QUERY_CHUNK = 32768
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
 MIRROR_TOP = 6
 MIRROR_WEIGHT = 0.1
+#: Its weight in a search with an up hint: all candidates then fit about as well (they differ
+#: in yaw only), and the mirror check is what finds the plane of symmetry among them.
+MIRROR_WEIGHT_UPRIGHT = 0.2
 #: Left-right mirror of the working frame (left = +x).
 MIRROR_X = torch.tensor([-1.0, 1.0, 1.0])
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
 #: favourite is ruled out.
 CRITIC_MARGIN = 1.0
+#: With an up hint, the coarse frame competes only if its up lies this close to the hint.
+UP_TOLERANCE = np.radians(30.0)
 
 
 def mirror_disagreement(heads: torch.Tensor, heads_of_mirror: torch.Tensor) -> torch.Tensor:
@@ -114,7 +122,7 @@ class Rigger:
 
     @torch.no_grad()
     def frame(
-        self, points: torch.Tensor, seed: int = 0, search: bool = True
+        self, points: torch.Tensor, seed: int = 0, search: bool = True, up: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Coarse stage on (S, 3) shape points, checked by the fine stage.
 
@@ -124,7 +132,10 @@ class Rigger:
         segment) wins, among those that the frame critic (where the weights have one)
         does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
         check added to the fit of the ``MIRROR_TOP`` best. Every candidate comes from the
-        shape itself, so the result turns with the input (equivariance).
+        shape itself, so the result turns with the input (equivariance). An ``up`` hint
+        (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
+        turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
+        facing is searched; the mirror check then weighs ``MIRROR_WEIGHT_UPRIGHT``.
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
@@ -141,7 +152,11 @@ class Rigger:
         rough = heads_p[0] @ rot[0].transpose(0, 1)
         if not search:
             return centre[0], scale[0], m, rough
-        cands = torch.cat([m[None], AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)])  # (25, 3, 3)
+        if up is None:
+            turns = AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)
+        else:  # yaws from the shape's thinnest axis (its middle one where that is the up)
+            turns = upright_frames(up, pca[0][:, [2, 1]].T)
+        cands = torch.cat([m[None], turns])  # (25, 3, 3), or (13, 3, 3) with a hint
         sample = (points[order[: self.model.cfg.fine.num_points]] - centre) / scale
         x = sample[None] @ cands.transpose(1, 2)  # (25, n, 3)
         with self.amp:
@@ -149,6 +164,8 @@ class Rigger:
             critic = None if self.model.critic is None else self.model.critic(lat).float()
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
+        if up is not None and torch.acos((m[1] @ up.to(m)).clamp(-1, 1)) > UP_TOLERANCE:
+            fit[0] = torch.inf
         if critic is not None:
             # The critic vetoes only frames it calls wrong *and* scores well below its
             # favourite (lying down, mostly); it is far less sure of front against back,
@@ -163,7 +180,8 @@ class Rigger:
         with self.amp:
             mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
         disagree = mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads)
-        best = int(top[(fit[top] + MIRROR_WEIGHT * disagree).argmin()])
+        weight = MIRROR_WEIGHT if up is None else MIRROR_WEIGHT_UPRIGHT
+        best = int(top[(fit[top] + weight * disagree).argmin()])
         if best == 0:
             return centre[0], scale[0], m, rough
         return centre[0], scale[0], cands[best], bones.posed_heads[best]
@@ -220,8 +238,10 @@ class Rigger:
         refine: int = 1,
         chunk: int = QUERY_CHUNK,
         search: bool = True,
+        up: np.ndarray | None = None,
     ) -> Prediction:
-        """Rig one shape; deterministic for a given ``seed``. ``search``: see :meth:`frame`."""
+        """Rig one shape; deterministic for a given ``seed``. ``search``, ``up`` (3,): see
+        :meth:`frame`."""
         dev = self.device
         pts = _tensor(shape.points, dev)
         nrm = _tensor(shape.normals, dev)
@@ -230,7 +250,8 @@ class Rigger:
                 :MAX_SHAPE_POINTS
             ]
             pts, nrm = pts[keep.to(dev)], None if nrm is None else nrm[keep.to(dev)]
-        centre, scale, m, rough = self.frame(pts, seed, search)
+        up_t = None if up is None else torch.nn.functional.normalize(_tensor(up, dev), dim=0)
+        centre, scale, m, rough = self.frame(pts, seed, search, up_t)
 
         def to_w(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
             return ((x - centre) / scale) @ rot.transpose(0, 1)
@@ -324,6 +345,7 @@ def rig(
     seed: int = 0,
     rest: bool = True,
     check_humanoid: bool = True,
+    up: str | Sequence[float] | None = None,
 ) -> tuple[Rig, Gaussians | Mesh | None]:
     """Rig a humanoid splat set or mesh: ``rig, rest = splatrig.rig("character.ply")``.
 
@@ -337,6 +359,9 @@ def rig(
             skinning by ``rig.pose_to_rest``); ``False`` returns None instead.
         check_humanoid: refuse (:class:`SplatrigError`, with the reason) an input whose
             predicted skeleton does not sit in it as in a humanoid (:mod:`.humanoid`).
+        up: the input's up direction where it is known (``"+y"`` for glTF/VRM, ``"+z"``
+            for many captures, or three numbers): the frame search then only decides
+            which way the character faces. Default: any orientation.
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
@@ -348,6 +373,11 @@ def rig(
     path = None
     if isinstance(source, (str, os.PathLike)):
         path = os.fspath(source)
+    try:
+        up_vec = None if up is None else axis_vector(up)
+    except ValueError as e:
+        raise SplatrigError(str(e), path) from None
+    if path is not None:
         source = load_input(path)
     if isinstance(source, Gaussians):
         shape = shape_from_gaussians(source)
@@ -355,9 +385,8 @@ def rig(
         shape = shape_from_mesh(source.vertices, source.faces, seed=seed)
     else:
         raise SplatrigError(f"cannot rig a {type(source).__name__}: give splats, a mesh or a file", path)
-    rigged = (
-        _rigger(None if weights is None else os.fspath(weights), str(device)).rig_points(shape, seed=seed).rig
-    )
+    rigger = _rigger(None if weights is None else os.fspath(weights), str(device))
+    rigged = rigger.rig_points(shape, seed=seed, up=up_vec).rig
     rigged.source = path or getattr(source, "path", "") or ""
     if check_humanoid:
         require_humanoid(shape.points, rigged, rigged.source or None)
