@@ -60,12 +60,13 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--csv", default=None)
     p.add_argument("--weights", default=None, help="network weights (default: shipped)")
+    p.add_argument("--up", default=None, help="up hint, e.g. +y (times the hinted search)")
     args = p.parse_args()
     warp = importlib.util.find_spec("warp") is not None
-    kw = {"device": args.device, "weights": args.weights}
+    kw = {"device": args.device, "weights": args.weights, "up": args.up}
     splatrig.rig(character_splats(5000, args.asset), rest=False, **kw)  # load + warm up
     rows = []
-    print(f"device={args.device} torch_threads={torch.get_num_threads()}", flush=True)
+    print(f"device={args.device} torch_threads={torch.get_num_threads()} up={args.up}", flush=True)
     for n in args.sizes:
         g = character_splats(n, args.asset)
         times = []

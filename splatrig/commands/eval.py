@@ -26,6 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=1, help="frames per animation")
     p.add_argument("--no-splats", action="store_true", help="skip the splat cases")
     p.add_argument("--weights", metavar="FILE", help="network weights for 'ours' (default: the shipped ones)")
+    p.add_argument(
+        "--up", metavar="AXIS", help="up hint for 'ours' (+y: glTF/VRM files are Y-up); default: none"
+    )
     p.add_argument("--json", metavar="FILE.json", help="also write every case's raw scores as JSON")
     p.add_argument("--quiet", action="store_true", help="no per-case log lines")
 
@@ -51,13 +54,15 @@ def run(args: argparse.Namespace) -> int:
         splats=not args.no_splats,
         log=(lambda s: None) if args.quiet else print,
         weights=args.weights,
+        up=args.up,
     )
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     header = (
         "# Rigging on real characters\n\n"
         f"Produced by `splatrig eval` on {stamp}: {len(characters)} characters, "
         f"{args.animations} animation(s) × {args.frames} frame(s) each for the posed cases; "
-        f"ours = `splatrig.rig` with {args.weights or 'the shipped weights'}.\n"
+        f"ours = `splatrig.rig` with {args.weights or 'the shipped weights'}"
+        f"{f', up hint {args.up}' if args.up else ' (no up hint: any orientation)'}.\n"
         "Distances in percent of the character's bind-pose height (extent along +Y); weight error is "
         "½ L1 (0..1); IoU/precision/recall use the RigNet tolerance (local shape diameter). "
         "Baselines are given the ground-truth skeleton and pose-to-rest, so only weight, deformation "

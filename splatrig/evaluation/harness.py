@@ -58,9 +58,9 @@ class Result:
     note: str = ""
 
 
-def _ours(case: Case, weights: str | Path | None = None) -> Prediction:
+def _ours(case: Case, weights: str | Path | None = None, up: str | None = None) -> Prediction:
     """Our rig of the case's input through :func:`splatrig.rig` (network ``weights``, default the
-    shipped ones); raises BaselineUnavailable when it cannot run."""
+    shipped ones; ``up`` hint, default none); raises BaselineUnavailable when it cannot run."""
     try:
         from splatrig import rig as rig_fn
     except ImportError as e:
@@ -76,7 +76,7 @@ def _ours(case: Case, weights: str | Path | None = None) -> Prediction:
         target = Mesh(case.points.astype(np.float32), case.faces, normals.astype(np.float32))
     try:
         # Every case is a humanoid by construction: score the rig, never the refusal.
-        rigged, _ = rig_fn(target, rest=False, weights=weights, check_humanoid=False)
+        rigged, _ = rig_fn(target, rest=False, weights=weights, check_humanoid=False, up=up)
     except (SplatrigError, FileNotFoundError, RuntimeError) as e:
         raise BaselineUnavailable(f"splatrig.rig failed ({e})") from None
     return Prediction.from_rig(rigged)
@@ -141,13 +141,16 @@ def evaluate(
     splats: bool = True,
     log: Callable[[str], None] = print,
     weights: str | Path | None = None,
+    up: str | None = None,
 ) -> tuple[list[Result], list[str]]:
     """Score ``methods`` on every case of ``characters``; returns results and notes.
 
-    ``weights`` are the network weights ``ours`` uses (default: the shipped ones).
+    ``weights`` are the network weights ``ours`` uses (default: the shipped ones); ``up``
+    is the up hint it is given (default: none, any orientation; the characters' files
+    are glTF/VRM, +Y up).
     """
     runners = dict(RUNNERS)
-    runners["ours"] = functools.partial(_ours, weights=weights)
+    runners["ours"] = functools.partial(_ours, weights=weights, up=up)
     results: list[Result] = []
     notes: list[str] = []
     for path in characters:

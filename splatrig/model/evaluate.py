@@ -78,9 +78,13 @@ def evaluate(
     splats: bool = False,
     search: bool = True,
     seed: int = HELD_OUT_SEED,
+    true_up: bool = False,
     **variety,
 ) -> list[dict[str, float]]:
-    """Score ``n`` held-out characters; one row of metrics and subset labels each."""
+    """Score ``n`` held-out characters; one row of metrics and subset labels each.
+
+    ``true_up`` gives the rigger each character's true up direction as its up hint (what
+    a user who knows the file's up axis passes)."""
     rows = []
     for i in range(n):
         if splats:
@@ -97,7 +101,9 @@ def evaluate(
         if rigger.device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        pred = rigger.rig_points(shape, search=search)
+        # Row 1 of the input -> canonical similarity: the input direction that becomes +Y.
+        up = s["canonical_from_input"][0, 1, :3].double().cpu().numpy() if true_up else None
+        pred = rigger.rig_points(shape, search=search, up=up)
         seconds = time.perf_counter() - t0
         row = {**score(pred, s), "seconds": seconds}
         row["pose"] = ("t", "a", "random", "bank")[int(s["pose_kind"][0])]
@@ -153,6 +159,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--splat-normals", action="store_true")
     p.add_argument("--splats", action="store_true", help="rig capture-like splats of each character")
     p.add_argument("--no-search", action="store_true", help="trust the coarse frame (no 24-turn check)")
+    p.add_argument("--true-up", action="store_true", help="give each character's true up as the up hint")
     p.add_argument("--csv", default=None, help="write the per-character rows here")
     p.add_argument("--stages", action="store_true", help="also score the fine stage in the true frame")
     args = p.parse_args(argv)
@@ -163,7 +170,13 @@ def main(argv: list[str] | None = None) -> None:
     warm = np.random.default_rng(0).normal(size=(2048, 3)).astype(np.float32)
     rigger.rig_points(ShapeInput(warm, None, warm, None))  # first-call set-up out of the timings
     rows = evaluate(
-        rigger, gen, args.n, splat_normals=args.splat_normals, splats=args.splats, search=not args.no_search
+        rigger,
+        gen,
+        args.n,
+        splat_normals=args.splat_normals,
+        splats=args.splats,
+        search=not args.no_search,
+        true_up=args.true_up,
     )
     if args.csv:
         with open(args.csv, "w", newline="") as f:
