@@ -37,8 +37,7 @@ def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
     if isinstance(spec, str):
         text = spec.strip().lower()
         if text.lstrip("+-") in ("x", "y", "z") and len(text) <= 2:
-            v = np.eye(3)["xyz".index(text[-1])] * (-1.0 if text.startswith("-") else 1.0)
-            return v
+            return np.eye(3)["xyz".index(text[-1])] * (-1.0 if text.startswith("-") else 1.0)
         parts = text.replace(",", " ").split()
     else:
         parts = list(spec)
