@@ -50,6 +50,15 @@ def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def axis_name(v: np.ndarray) -> str:
+    """(3,) unit vector -> ``"+Y"``-style name for a coordinate axis, else ``"x,y,z"``
+    (the form a rig file's ``up_axis`` records)."""
+    k = int(np.argmax(np.abs(v)))
+    if abs(abs(v[k]) - 1.0) < 1e-9:
+        return ("+" if v[k] > 0 else "-") + "XYZ"[k]
+    return ",".join(f"{c:.4f}" for c in v)
+
+
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     """(..., 4) w,x,y,z -> x,y,z,w (Warp's order)."""
     return np.concatenate([q[..., 1:4], q[..., :1]], axis=-1)

@@ -221,7 +221,7 @@ def test_frame_search_keeps_to_an_up_hint(tiny_model, capsules):
 
 
 def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
-    from splatrig.conventions import axis_vector
+    from splatrig.conventions import axis_name, axis_vector
     from splatrig.errors import SplatrigError
     from splatrig.model.infer import rig
 
@@ -230,6 +230,8 @@ def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
     np.testing.assert_allclose(axis_vector("x"), [1, 0, 0])
     np.testing.assert_allclose(axis_vector("0, 3, 4"), [0, 0.6, 0.8])
     np.testing.assert_allclose(axis_vector([0, 0, 2]), [0, 0, 1])
+    assert [axis_name(axis_vector(a)) for a in ("y", "-z", "+X")] == ["+Y", "-Z", "+X"]
+    np.testing.assert_allclose(axis_vector(axis_name(axis_vector("1,1,0"))), axis_vector("1,1,0"), atol=1e-4)
     for bad in ("up", "+w", "1,2", "0,0,0", "nan,1,0", [1, 2]):
         with pytest.raises(ValueError, match="up direction"):
             axis_vector(bad)
@@ -478,4 +480,6 @@ def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     assert not (tmp_path / "bad.rig.safetensors").exists()
     # (--up=-z: argparse would read a bare "-z" as an option.)
     assert main([*base, str(tmp_path / "z.rig.safetensors"), "--up=-z"]) == 0
-    assert load_rig(tmp_path / "z.rig.safetensors").num_points == len(capsules["points"][0])
+    hinted = load_rig(tmp_path / "z.rig.safetensors")
+    assert hinted.num_points == len(capsules["points"][0])
+    assert hinted.up_axis == "-Z"  # the hint is recorded as the input's up axis

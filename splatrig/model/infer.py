@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from ..conventions import axis_vector
+from ..conventions import axis_name, axis_vector
 from ..errors import SplatrigError
 from ..gaussians import Gaussians
 from ..rigfile import Rig
@@ -361,7 +361,8 @@ def rig(
             predicted skeleton does not sit in it as in a humanoid (:mod:`.humanoid`).
         up: the input's up direction where it is known (``"+y"`` for glTF/VRM, ``"+z"``
             for many captures, or three numbers): the frame search then only decides
-            which way the character faces. Default: any orientation.
+            which way the character faces; recorded as the rig's ``up_axis``. Default: any
+            orientation.
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
@@ -388,6 +389,8 @@ def rig(
     rigger = _rigger(None if weights is None else os.fspath(weights), str(device))
     rigged = rigger.rig_points(shape, seed=seed, up=up_vec).rig
     rigged.source = path or getattr(source, "path", "") or ""
+    if up_vec is not None:  # the user told us: the rig file has a field for it
+        rigged.up_axis = axis_name(up_vec)
     if check_humanoid:
         require_humanoid(shape.points, rigged, rigged.source or None)
     if not rest:
