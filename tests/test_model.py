@@ -155,6 +155,21 @@ def test_critic_batch_labels_match_the_turn_of_each_copy(capsules):
             assert angle <= 30.0 + 1e-3  # the first half stays near the frame
 
 
+def test_critic_batch_offers_wrong_facings_about_the_up_axis():
+    """A third of the wrong copies keep the character upright (+y within 10°) and face it
+    60-300° away: the choice left to the critic by the hinted search."""
+    t = make_targets(capsule_batch(24, 512, seed=2), 256, 256)
+    torch.manual_seed(4)
+    x, right = critic_batch(t)
+    b = t.coarse_points_w.shape[0]
+    rot = torch.linalg.lstsq(t.coarse_points_w, x[b:]).solution.transpose(1, 2)  # x = w @ R^T
+    tilt = torch.rad2deg(torch.acos(rot[:, 1, 1].clamp(-1, 1)))
+    upright = tilt < 10.0 + 1e-3
+    assert 2 <= int(upright.sum()) < b
+    yaw = torch.rad2deg(G.rotation_angle(rot[upright]))
+    assert bool((yaw > 50.0).all()) and not bool(right[b:][upright].any())
+
+
 def test_frame_search_follows_the_critic(capsules):
     """The critic vetoes candidate frames: whatever the skeleton fit says, the search keeps
     to the candidates it does not call wrong by more than CRITIC_MARGIN below its favourite."""
@@ -483,3 +498,4 @@ def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     hinted = load_rig(tmp_path / "z.rig.safetensors")
     assert hinted.num_points == len(capsules["points"][0])
     assert hinted.up_axis == "-Z"  # the hint is recorded as the input's up axis
+

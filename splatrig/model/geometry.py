@@ -139,10 +139,15 @@ def upright_frames(up: torch.Tensor, facings: torch.Tensor, num_yaws: int = 12) 
     z = F.normalize(flat[int(torch.nonzero(lengths > 0.3)[0, 0])], dim=0)
     base = torch.stack([torch.linalg.cross(y, z), y, z])
     angle = torch.arange(num_yaws, device=facings.device, dtype=facings.dtype) * (2 * math.pi / num_yaws)
+    return yaw_rotation(angle) @ base
+
+
+def yaw_rotation(angle: torch.Tensor) -> torch.Tensor:
+    """(...) angles in radians -> (..., 3, 3) rotations about +y (the working frame's up)."""
     c, s = torch.cos(angle), torch.sin(angle)
-    yaw = torch.zeros(num_yaws, 3, 3, device=facings.device, dtype=facings.dtype)
-    yaw[:, 0, 0], yaw[:, 0, 2], yaw[:, 1, 1], yaw[:, 2, 0], yaw[:, 2, 2] = c, s, 1, -s, c
-    return yaw @ base
+    r = torch.zeros(*angle.shape, 3, 3, device=angle.device, dtype=angle.dtype)
+    r[..., 0, 0], r[..., 0, 2], r[..., 1, 1], r[..., 2, 0], r[..., 2, 2] = c, s, 1, -s, c
+    return r
 
 
 def rotation_angle(r: torch.Tensor) -> torch.Tensor:

@@ -33,7 +33,7 @@ import torch.distributed as dist
 from torch import nn
 
 from ..factory.splats import sample_splats
-from .geometry import AXIS_TURNS, random_rotation, rotation_angle, small_rotation
+from .geometry import AXIS_TURNS, random_rotation, rotation_angle, small_rotation, yaw_rotation
 from .losses import coarse_loss, fine_loss, metrics
 from .network import POSED_HEAD, POSED_TAIL, FrameCritic, NetConfig, RigModel
 from .postprocess import densify, postprocess
@@ -56,9 +56,11 @@ CRITIC_CHECKS = (
 
 def critic_batch(t: Targets, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Critic examples from one batch: each sample's uniform points once near its working
-    frame (turned by up to 30°) and once turned away, half of those by a uniformly random
-    rotation and half by one of the 23 axis turns (the upside-down, back-to-front and
-    lying-down frames the inference search offers) plus up to 20°.
+    frame (turned by up to 30°) and once turned away, in thirds: by a uniformly random
+    rotation; by one of the 23 axis turns (the upside-down, back-to-front and lying-down
+    frames the unhinted search offers) plus up to 20°; and about the up axis by 60-300°
+    plus up to 10° (the wrong facings the search with an up hint offers, where the critic
+    must tell front from back).
 
     Returns points (2B, N, 3) and labels (2B,) (1 = within ``CRITIC_RIGHT`` of the frame).
     """
@@ -67,8 +69,11 @@ def critic_batch(t: Targets, generator: torch.Generator | None = None) -> tuple[
     near = small_rotation(b, math.radians(30.0), device=dev, generator=generator)
     turns = AXIS_TURNS.to(dev)[torch.randint(1, 24, (b,), device=dev, generator=generator)]
     turned = turns @ small_rotation(b, math.radians(20.0), device=dev, generator=generator)
+    yaw = math.radians(60.0) + torch.rand(b, device=dev, generator=generator) * math.radians(240.0)
+    yawed = yaw_rotation(yaw) @ small_rotation(b, math.radians(10.0), device=dev, generator=generator)
     uniform = random_rotation(b, generator=generator, device=dev)
-    away = torch.where((torch.rand(b, device=dev, generator=generator) < 0.5)[:, None, None], turned, uniform)
+    kind = torch.randint(0, 3, (b,), device=dev, generator=generator)[:, None, None]
+    away = torch.where(kind == 0, uniform, torch.where(kind == 1, turned, yawed))
     rot = torch.cat([near, away])
     return torch.cat([x, x]) @ rot.transpose(1, 2), (rotation_angle(rot) < CRITIC_RIGHT).float()
 
@@ -147,6 +152,10 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
         x = t.coarse_points_w
         scores = [model.critic(model.fine.encoder(x @ r.T.to(x), None)) for r in CRITIC_CHECKS]
         m["critic_acc"] = (torch.stack(scores[1:]).amax(0) < scores[0]).float()
+        # ... and the three other facings about the up axis (the choice the hinted search leaves).
+        yaws = yaw_rotation(torch.tensor([0.5, 1.0, 1.5], device=x.device) * math.pi)
+        facing = torch.stack([model.critic(model.fine.encoder(x @ r.T, None)) for r in yaws])
+        m["critic_facing_acc"] = (facing.amax(0) < scores[0]).float()
     return m
 
 
@@ -268,7 +277,7 @@ def main(argv: list[str] | None = None) -> None:
     fields = ["step", "samples", "minutes", "lr", "loss", "joint_pct", "rest_joint_pct", "weight_err",
               "pose_to_rest_pct", "frame_deg", "samples_per_s"]  # fmt: skip
     if cfg.critic:
-        fields.insert(-1, "critic_acc")
+        fields[-1:-1] = ["critic_acc", "critic_facing_acc"]
 
     def validate(loss: float, rate: float, lr: float) -> None:
         model.eval()
