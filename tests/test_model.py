@@ -13,7 +13,7 @@ from splatrig.model import geometry as G
 from splatrig.model.infer import FLOOR_QUANTILE, Rigger, ShapeInput, mirror_disagreement
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
 from splatrig.model.losses import pose_to_rest_points
-from splatrig.model.network import NetConfig, RigModel, StageConfig
+from splatrig.model.network import BoneOutputs, NetConfig, RigModel, StageConfig
 from splatrig.model.postprocess import densify, postprocess
 from splatrig.model.targets import TRAIN_AUGMENT, Augment, make_targets
 from splatrig.model.train import TrainStep, critic_batch
@@ -499,3 +499,36 @@ def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     assert hinted.num_points == len(capsules["points"][0])
     assert hinted.up_axis == "-Z"  # the hint is recorded as the input's up axis
 
+
+def test_bone_outputs_mirrored_twice_are_the_same_and_swap_sides():
+    torch.manual_seed(1)
+    raw = torch.randn(2, NUM_BONES, 18)
+    b = BoneOutputs.from_raw(raw)
+    m = b.mirrored()
+    left, right = BONE_NAMES.index("LeftHand"), BONE_NAMES.index("RightHand")
+    s = torch.tensor([-1.0, 1.0, 1.0])
+    torch.testing.assert_close(m.posed_heads[:, right], b.posed_heads[:, left] * s)
+    # A reflected rotation: det stays +1 and the twice-mirrored bones are the originals.
+    torch.testing.assert_close(torch.det(m.rotations), torch.ones(2, NUM_BONES), atol=1e-5, rtol=0)
+    back = m.mirrored()
+    for f in ("posed_heads", "posed_tails", "rest_heads", "rest_tails", "rotations"):
+        torch.testing.assert_close(getattr(back, f), getattr(b, f))
+    # The rotation of the image maps the image of a vector to the image of its rotation.
+    v = torch.randn(3)
+    torch.testing.assert_close(m.rotations[0, right] @ (v * s), (b.rotations[0, left] @ v) * s)
+    avg = b.averaged(b)
+    torch.testing.assert_close(avg.rotations, b.rotations, atol=1e-5, rtol=0)
+
+
+def test_mirror_averaged_bones_are_exactly_mirror_equivariant(tiny_model, capsules):
+    """The mirror-averaged bones of a shape's mirror image are the mirror image of its
+    bones; a single pass of an untrained network is far from that."""
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][0]
+    hands = pts[:2].clone()
+    s = torch.tensor([-1.0, 1.0, 1.0])
+    for mirror, close in ((True, True), (False, False)):
+        b = rigger.bones(pts, None, hands, seed=3, mirror=mirror)[2]
+        bm = rigger.bones(pts * s, None, hands * s, seed=3, mirror=mirror)[2]
+        gap = (bm.mirrored().posed_heads - b.posed_heads).abs().max()
+        assert (gap < 1e-4) == close, (mirror, float(gap))

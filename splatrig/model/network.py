@@ -25,8 +25,14 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
-from ..skeleton import LEVELS, NUM_BONES, NUM_LEVELS, PARENTS
-from .geometry import farthest_point_indices, gather_points, rotation_from_6d, segment_features
+from ..skeleton import LEVELS, MIRROR, NUM_BONES, NUM_LEVELS, PARENTS
+from .geometry import (
+    farthest_point_indices,
+    gather_points,
+    project_rotation,
+    rotation_from_6d,
+    segment_features,
+)
 from .layers import Block, FourierEncoding, NormalAttention
 
 #: Per-bone output layout of the fine bone decoder.
@@ -290,6 +296,16 @@ class FrameCritic(nn.Module):
             return self.head(x)[:, 0]
 
 
+#: The working frame's left-right reflection (x -> -x), as a diagonal.
+MIRROR_X = torch.tensor([-1.0, 1.0, 1.0])
+
+
+def mirror_bone_points(p: torch.Tensor) -> torch.Tensor:
+    """(..., 52, 3) one point per bone, working frame -> the same for the mirror image of the
+    shape: reflected (x -> -x), each bone moved to its other-side twin's slot."""
+    return p[..., torch.as_tensor(MIRROR, device=p.device), :] * MIRROR_X.to(p)
+
+
 @dataclass
 class BoneOutputs:
     """Decoded fine-stage bone predictions, working/rest frame, normalised units."""
@@ -308,6 +324,30 @@ class BoneOutputs:
             out[..., REST_HEAD],
             out[..., REST_TAIL],
             rotation_from_6d(out[..., ROT6D]),
+        )
+
+    def mirrored(self) -> BoneOutputs:
+        """The bones of the shape's mirror image (x -> -x): positions by
+        :func:`mirror_bone_points`, each twin's rotation conjugated by the reflection."""
+        s = MIRROR_X.to(self.rotations)
+        twin = self.rotations[..., torch.as_tensor(MIRROR, device=s.device), :, :]
+        return BoneOutputs(
+            mirror_bone_points(self.posed_heads),
+            mirror_bone_points(self.posed_tails),
+            mirror_bone_points(self.rest_heads),
+            mirror_bone_points(self.rest_tails),
+            s[:, None] * twin * s,
+        )
+
+    def averaged(self, other: BoneOutputs) -> BoneOutputs:
+        """The mean of two predictions of the same bones (rotations: the nearest rotation
+        to the mean matrix)."""
+        return BoneOutputs(
+            (self.posed_heads + other.posed_heads) / 2,
+            (self.posed_tails + other.posed_tails) / 2,
+            (self.rest_heads + other.rest_heads) / 2,
+            (self.rest_tails + other.rest_tails) / 2,
+            project_rotation(self.rotations + other.rotations),
         )
 
 
