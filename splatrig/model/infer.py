@@ -215,9 +215,9 @@ class Rigger:
 
         ``mirror``: the bones are the mean of the prediction for the shape and the mirror
         image of the prediction for its mirror image (x -> -x; the very same points, so
-        the result is exactly mirror-equivariant). A network is only roughly equivariant,
-        and the mean of the two cuts the joint error by about 4 % on held-out characters,
-        for one more fine pass.
+        the result is exactly mirror-equivariant). A network is only roughly equivariant:
+        the mean of the two lowered the joint error of 22 of 32 held-out meshes (mean 2.85
+        -> 2.82 % of height with their true up), for one more fine pass.
         """
         lat, tokens, out = self.fine(pts_w, nrm_w, hands, seed)
         bones = BoneOutputs.from_raw(out.float())
