@@ -152,10 +152,11 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
         x = t.coarse_points_w
         scores = [model.critic(model.fine.encoder(x @ r.T.to(x), None)) for r in CRITIC_CHECKS]
         m["critic_acc"] = (torch.stack(scores[1:]).amax(0) < scores[0]).float()
-        # ... and the three other facings about the up axis (the choice the hinted search leaves).
-        yaws = yaw_rotation(torch.tensor([0.5, 1.0, 1.5], device=x.device) * math.pi)
-        facing = torch.stack([model.critic(model.fine.encoder(x @ r.T, None)) for r in yaws])
-        m["critic_facing_acc"] = (facing.amax(0) < scores[0]).float()
+        # ... and the three other facings about the up axis (the choice the hinted search
+        # leaves): the quarter turns, and back to front, already scored above.
+        quarters = yaw_rotation(torch.tensor([0.5, 1.5], device=x.device) * math.pi)
+        facing = [model.critic(model.fine.encoder(x @ r.T, None)) for r in quarters] + [scores[1]]
+        m["critic_facing_acc"] = (torch.stack(facing).amax(0) < scores[0]).float()
     return m
 
 
