@@ -7,7 +7,9 @@
   character faces **+Z**, its left hand points to **+X** (the glTF convention).
   Inputs come in any frame; a rig stores the similarity ``canonical_from_input``.
   Where the user knows an input's up direction, it is named as an axis (``"+y"``,
-  ``"-z"``) or three numbers (:func:`axis_vector`).
+  ``"-z"``) or three numbers (:func:`axis_vector`); where a file format's
+  specification fixes it (glTF 2.0 and VRM: +Y), ``"auto"`` takes it from there
+  (:data:`FORMAT_UP`, :func:`up_hint`).
 * **Units**: canonical space keeps the input's length unit (scale 1 unless the user
   asks otherwise); the rig records the unit name. Motion clips are rescaled by leg
   length, so no absolute unit is ever assumed.
@@ -20,6 +22,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -27,6 +30,10 @@ import numpy as np
 UP = np.array([0.0, 1.0, 0.0])
 FORWARD = np.array([0.0, 0.0, 1.0])
 LEFT = np.array([1.0, 0.0, 0.0])
+
+#: The up axis of file formats whose specification fixes it, by suffix. Others (OBJ,
+#: PLY, 3DGS captures) have no such rule, so their orientation is searched.
+FORMAT_UP = {".glb": "+y", ".gltf": "+y", ".vrm": "+y"}
 
 
 def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
@@ -46,8 +53,23 @@ def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
     except (TypeError, ValueError):
         v = np.zeros(0)
     if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
-        raise ValueError(f"an up direction is +x/-x/+y/-y/+z/-z or three numbers, not {spec!r}")
+        raise ValueError(f"an up direction is auto, any, +x/-x/+y/-y/+z/-z or three numbers, not {spec!r}")
     return v / np.linalg.norm(v)
+
+
+def up_hint(spec: str | Sequence[float] | None, path: str | os.PathLike | None = None) -> np.ndarray | None:
+    """The up direction a rig may assume: (3,) unit vector, or None (search every orientation).
+
+    ``spec``: ``"auto"`` (the format's own up, :data:`FORMAT_UP`, by ``path``'s suffix;
+    None where the format has none), ``"any"`` or None (no hint), else an axis or three
+    numbers (:func:`axis_vector`; ValueError for anything else).
+    """
+    if spec is None or (isinstance(spec, str) and spec.strip().lower() == "any"):
+        return None
+    if isinstance(spec, str) and spec.strip().lower() == "auto":
+        own = FORMAT_UP.get(os.path.splitext(os.fspath(path))[1].lower()) if path else None
+        return None if own is None else axis_vector(own)
+    return axis_vector(spec)
 
 
 def axis_name(v: np.ndarray) -> str:

@@ -236,7 +236,7 @@ def test_frame_search_keeps_to_an_up_hint(tiny_model, capsules):
 
 
 def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
-    from splatrig.conventions import axis_name, axis_vector
+    from splatrig.conventions import axis_name, axis_vector, up_hint
     from splatrig.errors import SplatrigError
     from splatrig.model.infer import rig
 
@@ -250,6 +250,11 @@ def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
     for bad in ("up", "+w", "1,2", "0,0,0", "nan,1,0", [1, 2]):
         with pytest.raises(ValueError, match="up direction"):
             axis_vector(bad)
+    assert up_hint("any") is None and up_hint(None, "a.glb") is None  # search every orientation
+    np.testing.assert_allclose(up_hint("auto", tmp_path / "a.GLB"), [0, 1, 0])  # glTF: +Y by spec
+    np.testing.assert_allclose(up_hint("auto", "b.vrm"), [0, 1, 0])
+    assert up_hint("auto", "c.ply") is None and up_hint("auto", "d.obj") is None and up_hint("auto") is None
+    np.testing.assert_allclose(up_hint("-x", "a.glb"), [-1, 0, 0])  # the user's word wins
     path = tmp_path / "never_read.ply"
     with pytest.raises(SplatrigError, match="up direction") as e:
         rig(path, up="sideways")
@@ -498,6 +503,27 @@ def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     hinted = load_rig(tmp_path / "z.rig.safetensors")
     assert hinted.num_points == len(capsules["points"][0])
     assert hinted.up_axis == "-Z"  # the hint is recorded as the input's up axis
+
+
+def test_rig_command_takes_the_up_of_gltf_files_by_default(tmp_path, tiny_model):
+    import trimesh
+
+    from splatrig.cli import main
+    from splatrig.rigfile import load_rig
+
+    weights = tmp_path / "w.safetensors"
+    save_weights(tiny_model, weights)
+    body = trimesh.creation.capsule(height=1.4, radius=0.2)
+    for suffix in (".glb", ".obj"):
+        body.export(tmp_path / f"body{suffix}")
+    base = ["--weights", str(weights), "--no-humanoid-check", "-o"]
+    assert main(["rig", str(tmp_path / "body.glb"), *base, str(tmp_path / "glb.rig.safetensors")]) == 0
+    assert load_rig(tmp_path / "glb.rig.safetensors").up_axis == "+Y"  # glTF is +Y up by specification
+    assert main(["rig", str(tmp_path / "body.obj"), *base, str(tmp_path / "obj.rig.safetensors")]) == 0
+    assert load_rig(tmp_path / "obj.rig.safetensors").up_axis == "unknown"  # OBJ has no such rule
+    args = ["rig", str(tmp_path / "body.glb"), "--up", "any", *base, str(tmp_path / "any.rig.safetensors")]
+    assert main(args) == 0
+    assert load_rig(tmp_path / "any.rig.safetensors").up_axis == "unknown"
 
 
 def test_bone_outputs_mirrored_twice_are_the_same_and_swap_sides():

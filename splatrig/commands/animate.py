@@ -30,7 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "beside the input, else rig it automatically (splatrig.rig) when available",
     )
     p.add_argument(
-        "--up", metavar="AXIS", help="when rigging automatically: the inputs' up direction (see splatrig rig)"
+        "--up",
+        metavar="AXIS",
+        default="auto",
+        help="when rigging automatically: the inputs' up direction (see splatrig rig; default auto)",
     )
     p.add_argument("--start", type=int, default=0, help="first output frame (after --fps resampling)")
     p.add_argument("--stop", type=int, default=None, help="end output frame (exclusive)")
@@ -81,7 +84,13 @@ def expand_inputs(spec: str) -> list[Path]:
 
 
 def find_rig(
-    inp: Path, character, rig_arg: str | None, out_dir: Path, single: bool, device: str, up: str | None = None
+    inp: Path,
+    character,
+    rig_arg: str | None,
+    out_dir: Path,
+    single: bool,
+    device: str,
+    up: str | None = "auto",
 ):
     """The rig for ``inp``: the given file, ``NAME.rig.safetensors`` in a given folder or
     beside the input, else :func:`splatrig.rig` on the loaded ``character`` (``up`` hint;

@@ -23,8 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--up",
         metavar="AXIS",
-        help="the inputs' up direction where known (+y for glTF/VRM, +z for Z-up captures, --up=-y, "
-        "or x,y,z): only the facing is then searched; default: any orientation",
+        default="auto",
+        help="the inputs' up direction where known (+z for Z-up captures, --up=-y, or x,y,z): only "
+        "the facing is then searched; 'auto' (default): +y for glTF/GLB/VRM, whose specification "
+        "fixes it, any orientation for other formats; 'any': search every orientation",
     )
     p.add_argument(
         "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"

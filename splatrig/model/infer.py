@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from ..conventions import axis_name, axis_vector
+from ..conventions import axis_name, up_hint
 from ..errors import SplatrigError
 from ..gaussians import Gaussians
 from ..rigfile import Rig
@@ -369,7 +369,7 @@ def rig(
     seed: int = 0,
     rest: bool = True,
     check_humanoid: bool = True,
-    up: str | Sequence[float] | None = None,
+    up: str | Sequence[float] | None = "auto",
 ) -> tuple[Rig, Gaussians | Mesh | None]:
     """Rig a humanoid splat set or mesh: ``rig, rest = splatrig.rig("character.ply")``.
 
@@ -383,10 +383,12 @@ def rig(
             skinning by ``rig.pose_to_rest``); ``False`` returns None instead.
         check_humanoid: refuse (:class:`SplatrigError`, with the reason) an input whose
             predicted skeleton does not sit in it as in a humanoid (:mod:`.humanoid`).
-        up: the input's up direction where it is known (``"+y"`` for glTF/VRM, ``"+z"``
-            for many captures, or three numbers): the frame search then only decides
-            which way the character faces; recorded as the rig's ``up_axis``. Default: any
-            orientation.
+        up: the input's up direction where it is known (``"+z"`` for many captures, or
+            three numbers): the frame search then only decides which way the character
+            faces; recorded as the rig's ``up_axis``. ``"auto"`` (default): the file
+            format's own up where its specification fixes one (glTF/GLB/VRM: +Y, from
+            the file name or a loaded mesh's ``path``), else any orientation; ``"any"``
+            or None: search every orientation.
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
@@ -399,7 +401,7 @@ def rig(
     if isinstance(source, (str, os.PathLike)):
         path = os.fspath(source)
     try:
-        up_vec = None if up is None else axis_vector(up)
+        up_vec = up_hint(up, path or getattr(source, "path", None))
     except ValueError as e:
         raise SplatrigError(str(e), path) from None
     if path is not None:
@@ -413,7 +415,7 @@ def rig(
     rigger = _rigger(None if weights is None else os.fspath(weights), str(device))
     rigged = rigger.rig_points(shape, seed=seed, up=up_vec).rig
     rigged.source = path or getattr(source, "path", "") or ""
-    if up_vec is not None:  # the user told us: the rig file has a field for it
+    if up_vec is not None:  # the user or the format told us: the rig file has a field for it
         rigged.up_axis = axis_name(up_vec)
     if check_humanoid:
         require_humanoid(shape.points, rigged, rigged.source or None)
