@@ -10,7 +10,7 @@ import torch
 from capsule_character import capsule_batch
 
 from splatrig.model import geometry as G
-from splatrig.model.infer import FLOOR_QUANTILE, Rigger, ShapeInput, mirror_disagreement
+from splatrig.model.infer import FLOOR_QUANTILE, Rigger, ShapeInput, mirror_disagreement, pose_inconsistency
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
 from splatrig.model.losses import pose_to_rest_points
 from splatrig.model.network import BoneOutputs, NetConfig, RigModel, StageConfig
@@ -524,6 +524,27 @@ def test_rig_command_takes_the_up_of_gltf_files_by_default(tmp_path, tiny_model)
     args = ["rig", str(tmp_path / "body.glb"), "--up", "any", *base, str(tmp_path / "any.rig.safetensors")]
     assert main(args) == 0
     assert load_rig(tmp_path / "any.rig.safetensors").up_axis == "unknown"
+
+
+def test_pose_inconsistency_is_the_angle_between_turned_posed_and_rest_bones():
+    torch.manual_seed(3)
+    heads, tails = torch.randn(2, NUM_BONES, 3), torch.randn(2, NUM_BONES, 3)
+    rot = G.random_rotation(2 * NUM_BONES).reshape(2, NUM_BONES, 3, 3)
+    turned = ((rot @ (tails - heads)[..., None])[..., 0]).double()
+    # Rest bones anywhere, of any length, along the turned posed directions: consistent.
+    rest_heads = torch.randn(2, NUM_BONES, 3)
+    length = torch.rand(2, NUM_BONES, 1) + 0.5
+    along = rest_heads + length * torch.nn.functional.normalize(turned, dim=-1).float()
+    assert pose_inconsistency(BoneOutputs(heads, tails, rest_heads, along, rot)).abs().max() < 1e-3
+    back = rest_heads - length * torch.nn.functional.normalize(turned, dim=-1).float()
+    np.testing.assert_allclose(
+        pose_inconsistency(BoneOutputs(heads, tails, rest_heads, back, rot)), np.pi, atol=1e-2
+    )
+    # A quarter turn about a direction perpendicular to each bone: pi / 2 exactly.
+    side = torch.nn.functional.normalize(torch.cross(turned, torch.randn_like(turned), dim=-1), dim=-1)
+    across = rest_heads + length * side.float()
+    got = pose_inconsistency(BoneOutputs(heads, tails, rest_heads, across, rot))
+    np.testing.assert_allclose(got, np.pi / 2, atol=1e-3)
 
 
 def test_bone_outputs_mirrored_twice_are_the_same_and_swap_sides():

@@ -61,6 +61,11 @@ MIRROR_WEIGHT_UPRIGHT = 0.2
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
 #: favourite is ruled out.
 CRITIC_MARGIN = 1.0
+#: Weight of the pose inconsistency (mean angle, radians; :func:`pose_inconsistency`) in the
+#: score of those candidates. Chosen on the real characters and the factory's tuning seeds
+#: (session 6): it picked the right frame for 20 of 32 real cases against 15 without it
+#: (hinted: 22 against 19), and for as many of 40 factory meshes (28) at a lower mean error.
+CONSISTENCY_WEIGHT = 0.2
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
 
@@ -70,6 +75,20 @@ def mirror_disagreement(heads: torch.Tensor, heads_of_mirror: torch.Tensor) -> t
     mirrored left-right in the working frame -> (K,) mean distance between the second and
     the mirror image of the first (x -> -x, each bone swapped for its other-side twin)."""
     return (mirror_bone_points(heads) - heads_of_mirror).norm(dim=-1).mean(-1)
+
+
+def pose_inconsistency(bones: BoneOutputs) -> torch.Tensor:
+    """(K,) mean angle (radians) between each bone's posed direction turned by its predicted
+    pose-to-rest rotation and its predicted rest direction.
+
+    The fine stage predicts the three separately. Shown a character in the right frame they
+    agree (a few degrees); in a wrong one, where the input is unlike anything it was trained
+    on, they drift apart, even where the posed bones still fit the points.
+    """
+    posed = torch.nn.functional.normalize(bones.posed_tails - bones.posed_heads, dim=-1)
+    rest = torch.nn.functional.normalize(bones.rest_tails - bones.rest_heads, dim=-1)
+    turned = (bones.rotations @ posed[..., None])[..., 0]
+    return torch.acos((turned * rest).sum(-1).clamp(-1.0, 1.0)).mean(-1)
 
 
 @dataclass
@@ -128,7 +147,8 @@ class Rigger:
         skeleton lies closest to the points (mean distance from a point to its nearest bone
         segment) wins, among those that the frame critic (where the weights have one)
         does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
-        check added to the fit of the ``MIRROR_TOP`` best. Every candidate comes from the
+        check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
+        the ``MIRROR_TOP`` best. Every candidate comes from the
         shape itself, so the result turns with the input (equivariance). An ``up`` hint
         (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
         turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
@@ -172,13 +192,15 @@ class Rigger:
         # Mirror check of the best fits: in the right frame the network's skeleton of the
         # input mirrored left-right (x -> -x) is the mirror image of its skeleton, bones
         # swapped side for side; upside down or lying, where the mirror plane is wrong, the
-        # two disagree. A tie-breaker between frames of near-equal fit.
+        # two disagree. With the pose inconsistency, a tie-breaker between frames of
+        # near-equal fit.
         top = fit.argsort()[:MIRROR_TOP]
         with self.amp:
             mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
         disagree = mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads)
         weight = MIRROR_WEIGHT if up is None else MIRROR_WEIGHT_UPRIGHT
-        best = int(top[(fit[top] + weight * disagree).argmin()])
+        inconsistent = pose_inconsistency(bones)[top]
+        best = int(top[(fit[top] + weight * disagree + CONSISTENCY_WEIGHT * inconsistent).argmin()])
         if best == 0:
             return centre[0], scale[0], m, rough
         return centre[0], scale[0], cands[best], bones.posed_heads[best]
