@@ -53,7 +53,7 @@ def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
     except (TypeError, ValueError):
         v = np.zeros(0)
     if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
-        raise ValueError(f"an up direction is auto, any, +x/-x/+y/-y/+z/-z or three numbers, not {spec!r}")
+        raise ValueError(f"an up direction is +x/-x/+y/-y/+z/-z or three numbers, not {spec!r}")
     return v / np.linalg.norm(v)
 
 
@@ -64,12 +64,16 @@ def up_hint(spec: str | Sequence[float] | None, path: str | os.PathLike | None =
     None where the format has none), ``"any"`` or None (no hint), else an axis or three
     numbers (:func:`axis_vector`; ValueError for anything else).
     """
-    if spec is None or (isinstance(spec, str) and spec.strip().lower() == "any"):
+    word = spec.strip().lower() if isinstance(spec, str) else None
+    if spec is None or word == "any":
         return None
-    if isinstance(spec, str) and spec.strip().lower() == "auto":
+    if word == "auto":
         own = FORMAT_UP.get(os.path.splitext(os.fspath(path))[1].lower()) if path else None
         return None if own is None else axis_vector(own)
-    return axis_vector(spec)
+    try:
+        return axis_vector(spec)
+    except ValueError as e:  # name the two words only this entry point takes
+        raise ValueError(f"{e} (or auto, any)") from None
 
 
 def axis_name(v: np.ndarray) -> str:
