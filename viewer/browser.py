@@ -8,10 +8,13 @@ page received over its websocket, exactly as a user's browser would.
 from __future__ import annotations
 
 import base64
+import contextlib
 import io
 import itertools
 import json
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -69,12 +72,14 @@ class Browser:
         self.size, self.timeout_s = size, timeout_s
         self._ids = itertools.count(1)
         self._events: list[dict] = []
-        self._profile = tempfile.TemporaryDirectory(prefix="splatrig-chromium-")
+        self._profile = Path(tempfile.mkdtemp(prefix="splatrig-chromium-"))
+        # Its own session, so close() can stop the helper processes (GPU, renderer, crash
+        # handler) that keep writing into the profile after the main process has gone.
         self._proc = subprocess.Popen(
             [
                 exe,
                 *FLAGS,
-                f"--user-data-dir={self._profile.name}",
+                f"--user-data-dir={self._profile}",
                 f"--window-size={size[0]},{size[1]}",
                 "--remote-debugging-port=0",
                 "about:blank",
@@ -82,6 +87,7 @@ class Browser:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,
         )
         self._session = None
         try:
@@ -93,7 +99,7 @@ class Browser:
 
     def _devtools_address(self) -> tuple[str, str]:
         """Chromium writes its port and browser path to ``DevToolsActivePort`` once listening."""
-        marker = Path(self._profile.name) / "DevToolsActivePort"
+        marker = self._profile / "DevToolsActivePort"
         deadline = time.monotonic() + self.timeout_s
         while time.monotonic() < deadline:
             if self._proc.poll() is not None:
@@ -185,18 +191,26 @@ class Browser:
         return last
 
     def close(self) -> None:
-        """Quit Chromium and remove its profile."""
+        """Quit Chromium and all its helper processes, then remove its profile."""
         ws = getattr(self, "_ws", None)
         if ws is not None:
             ws.close()
-        if self._proc.poll() is None:
-            self._proc.terminate()
-            try:
-                self._proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait()
-        self._profile.cleanup()
+        self._signal_group(signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self._proc.wait(timeout=10)
+        self._signal_group(signal.SIGKILL)
+        self._proc.wait()
+        # A helper killed a moment ago may still be flushing a file: retry, then give up
+        # quietly (a stray temporary folder is not worth failing the caller for).
+        for _ in range(20):
+            shutil.rmtree(self._profile, ignore_errors=True)
+            if not self._profile.exists():
+                return
+            time.sleep(0.25)
+
+    def _signal_group(self, sig: signal.Signals) -> None:
+        with contextlib.suppress(ProcessLookupError):  # the whole group has already exited
+            os.killpg(self._proc.pid, sig)
 
     def __enter__(self) -> Browser:
         return self
