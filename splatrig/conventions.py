@@ -9,7 +9,9 @@
   Where the user knows an input's up direction, it is named as an axis (``"+y"``,
   ``"-z"``) or three numbers (:func:`axis_vector`); where a file format's
   specification fixes it (glTF 2.0 and VRM: +Y), ``"auto"`` takes it from there
-  (:data:`FORMAT_UP`, :func:`up_hint`).
+  (:data:`FORMAT_UP`, :func:`up_hint`). Where the user also knows which way the character
+  faces, it is named the same way (:func:`forward_hint`). Formats' facing rules are not
+  used: files break them (of the seven validation characters, one glTF faces +X).
 * **Units**: canonical space keeps the input's length unit (scale 1 unless the user
   asks otherwise); the rig records the unit name. Motion clips are rescaled by leg
   length, so no absolute unit is ever assumed.
@@ -36,10 +38,15 @@ LEFT = np.array([1.0, 0.0, 0.0])
 FORMAT_UP = {".glb": "+y", ".gltf": "+y", ".vrm": "+y"}
 
 
-def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
+#: A forward hint must lie at least this far from the up hint (degrees).
+MIN_FORWARD_TO_UP = 45.0
+
+
+def axis_vector(spec: str | Sequence[float], name: str = "up") -> np.ndarray:
     """``"+y"``, ``"y"``, ``"-z"``, ``"0,0,1"`` or three numbers -> (3,) unit vector.
 
-    Raises ValueError (with the accepted forms) for anything else.
+    Raises ValueError (with the accepted forms, calling it the ``name`` direction) for
+    anything else.
     """
     if isinstance(spec, str):
         text = spec.strip().lower()
@@ -53,7 +60,7 @@ def axis_vector(spec: str | Sequence[float]) -> np.ndarray:
     except (TypeError, ValueError):
         v = np.zeros(0)
     if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
-        raise ValueError(f"an up direction is +x/-x/+y/-y/+z/-z or three numbers, not {spec!r}")
+        raise ValueError(f"the {name} direction is +x/-x/+y/-y/+z/-z or three numbers, not {spec!r}")
     return v / np.linalg.norm(v)
 
 
@@ -74,6 +81,21 @@ def up_hint(spec: str | Sequence[float] | None, path: str | os.PathLike | None =
         return axis_vector(spec)
     except ValueError as e:  # name the two words only this entry point takes
         raise ValueError(f"{e} (or auto, any)") from None
+
+
+def forward_hint(spec: str | Sequence[float] | None, up: np.ndarray | None = None) -> np.ndarray | None:
+    """The direction the character faces, where the user knows it: (3,) unit vector, or None.
+
+    ``spec``: None (unknown: the frame search decides) or an axis / three numbers
+    (:func:`axis_vector`). ValueError for anything else, and for a facing within
+    :data:`MIN_FORWARD_TO_UP` degrees of the ``up`` hint (no upright character faces that way).
+    """
+    if spec is None:
+        return None
+    v = axis_vector(spec, "forward")
+    if up is not None and abs(float(v @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP)):
+        raise ValueError(f"the forward direction {spec!r} lies along the up direction; give one across it")
+    return v
 
 
 def axis_name(v: np.ndarray) -> str:

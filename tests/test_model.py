@@ -10,7 +10,15 @@ import torch
 from capsule_character import capsule_batch
 
 from splatrig.model import geometry as G
-from splatrig.model.infer import FLOOR_QUANTILE, Rigger, ShapeInput, mirror_disagreement, pose_inconsistency
+from splatrig.model.infer import (
+    FLOOR_QUANTILE,
+    FORWARD_TOLERANCE,
+    Rigger,
+    ShapeInput,
+    admissible,
+    mirror_disagreement,
+    pose_inconsistency,
+)
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
 from splatrig.model.losses import pose_to_rest_points
 from splatrig.model.network import BoneOutputs, NetConfig, RigModel, StageConfig
@@ -235,8 +243,33 @@ def test_frame_search_keeps_to_an_up_hint(tiny_model, capsules):
             assert float(m[1] @ up) > np.cos(np.radians(30.0)) - 1e-5
 
 
+def test_frame_search_keeps_to_a_forward_hint(tiny_model, capsules):
+    """With a forward hint, alone or with an up hint, the picked frame faces within 60° of
+    it, for every facing across each up (no single frame could be near them all)."""
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][1]
+    eye = torch.eye(3)
+    for u in range(3):
+        for up in (eye[u], -eye[u]):
+            for forward in (eye[(u + 1) % 3], -eye[(u + 1) % 3], eye[(u + 2) % 3], -eye[(u + 2) % 3]):
+                m = rigger.frame(pts, up=up, forward=forward)[2]
+                assert float(m[1] @ up) > np.cos(np.radians(30.0)) - 1e-5
+                assert float(m[2] @ forward) > np.cos(FORWARD_TOLERANCE) - 1e-5
+                m = rigger.frame(pts, forward=forward)[2]
+                assert float(m[2] @ forward) > np.cos(FORWARD_TOLERANCE) - 1e-5
+
+
+def test_admissible_frames_keep_to_both_hints():
+    yaw = G.yaw_rotation(torch.arange(12) * (np.pi / 6))  # W faces (-sin a, 0, cos a)
+    up, forward = torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 1.0])
+    assert admissible(yaw, None, None).all()
+    assert admissible(yaw, up, None).all() and not admissible(yaw, -up, None).any()
+    # Facing +z within 60°: the yaws 0, ±30° and ±60° (steps 0, 1, 2, 10, 11).
+    assert torch.nonzero(admissible(yaw, up, forward))[:, 0].tolist() == [0, 1, 2, 10, 11]
+
+
 def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
-    from splatrig.conventions import axis_name, axis_vector, up_hint
+    from splatrig.conventions import axis_name, axis_vector, forward_hint, up_hint
     from splatrig.errors import SplatrigError
     from splatrig.model.infer import rig
 
@@ -259,6 +292,16 @@ def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
     with pytest.raises(SplatrigError, match="up direction") as e:
         rig(path, up="sideways")
     assert e.value.path == str(path)  # refused before the file is even opened
+    # A facing is parsed the same way, and refused where it lies along the up.
+    assert forward_hint(None, axis_vector("y")) is None
+    np.testing.assert_allclose(forward_hint("-x", axis_vector("y")), [-1, 0, 0])
+    np.testing.assert_allclose(forward_hint("0,1,1"), [0, 2**-0.5, 2**-0.5])  # no up: anything
+    with pytest.raises(ValueError, match="forward direction"):
+        forward_hint("ahead")
+    for along in ("+z", "0,0.2,1"):
+        with pytest.raises(SplatrigError, match="lies along the up") as e:
+            rig(path, up="-z", forward=along)
+        assert e.value.path == str(path)
 
 
 def test_mirror_disagreement_is_zero_only_for_a_true_mirror_image():
@@ -497,6 +540,9 @@ def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     base = ["rig", str(src), "--weights", str(weights), "--no-humanoid-check", "-o"]
     assert main([*base, str(tmp_path / "bad.rig.safetensors"), "--up", "sideways"]) == 1
     assert "up direction" in capsys.readouterr().out
+    assert not (tmp_path / "bad.rig.safetensors").exists()
+    assert main([*base, str(tmp_path / "bad.rig.safetensors"), "--up=-z", "--forward=+z"]) == 1
+    assert "lies along the up" in capsys.readouterr().out
     assert not (tmp_path / "bad.rig.safetensors").exists()
     # (--up=-z: argparse would read a bare "-z" as an option.)
     assert main([*base, str(tmp_path / "z.rig.safetensors"), "--up=-z"]) == 0

@@ -35,6 +35,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="when rigging automatically: the inputs' up direction (see splatrig rig; default auto)",
     )
+    p.add_argument(
+        "--forward",
+        metavar="AXIS",
+        help="when rigging automatically: the direction the characters face (see splatrig rig)",
+    )
     p.add_argument("--start", type=int, default=0, help="first output frame (after --fps resampling)")
     p.add_argument("--stop", type=int, default=None, help="end output frame (exclusive)")
     p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
@@ -91,10 +96,11 @@ def find_rig(
     single: bool,
     device: str,
     up: str | None = "auto",
+    forward: str | None = None,
 ):
     """The rig for ``inp``: the given file, ``NAME.rig.safetensors`` in a given folder or
-    beside the input, else :func:`splatrig.rig` on the loaded ``character`` (``up`` hint;
-    saved to ``out_dir``)."""
+    beside the input, else :func:`splatrig.rig` on the loaded ``character`` (``up`` and
+    ``forward`` hints; saved to ``out_dir``)."""
     import splatrig
 
     from ..errors import SplatrigError
@@ -118,7 +124,7 @@ def find_rig(
         raise SplatrigError(
             "no rig given (--rig) or found beside the input, and automatic rigging is not available", inp
         )
-    result = auto(character, device=device, rest=False, up=up)
+    result = auto(character, device=device, rest=False, up=up, forward=forward)
     rig = result[0] if isinstance(result, tuple) else result
     if not isinstance(rig, Rig):
         raise SplatrigError(f"splatrig.rig returned {type(rig).__name__}, not a Rig", inp)
@@ -148,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         out_dir = out_root if single else out_root / inp.stem
         try:
             character = load_input(inp)
-            rig = find_rig(inp, character, args.rig, out_dir, single, args.device, args.up)
+            rig = find_rig(inp, character, args.rig, out_dir, single, args.device, args.up, args.forward)
             clip = retarget(
                 motion,
                 rig.rest_heads,

@@ -29,6 +29,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "fixes it, any orientation for other formats; 'any': search every orientation",
     )
     p.add_argument(
+        "--forward",
+        metavar="AXIS",
+        help="the direction the characters face where known (+z, --forward=-x, or x,y,z): the "
+        "search keeps to within 60 degrees of it; give it when a rig comes out facing backwards",
+    )
+    p.add_argument(
         "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"
     )
 
@@ -100,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
                 rest=rest_path is not None,
                 check_humanoid=not args.no_humanoid_check,
                 up=args.up,
+                forward=args.forward,
             )
             save_rig(rig, rig_path)
             if rest_path is not None:

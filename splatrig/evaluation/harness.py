@@ -58,9 +58,12 @@ class Result:
     note: str = ""
 
 
-def _ours(case: Case, weights: str | Path | None = None, up: str | None = None) -> Prediction:
+def ours(
+    case: Case, weights: str | Path | None = None, up: str | None = None, forward: str | None = None
+) -> Prediction:
     """Our rig of the case's input through :func:`splatrig.rig` (network ``weights``, default the
-    shipped ones; ``up`` hint, default none); raises BaselineUnavailable when it cannot run."""
+    shipped ones; ``up`` and ``forward`` hints, default none); raises BaselineUnavailable when
+    it cannot run."""
     try:
         from splatrig import rig as rig_fn
     except ImportError as e:
@@ -76,7 +79,7 @@ def _ours(case: Case, weights: str | Path | None = None, up: str | None = None) 
         target = Mesh(case.points.astype(np.float32), case.faces, normals.astype(np.float32))
     try:
         # Every case is a humanoid by construction: score the rig, never the refusal.
-        rigged, _ = rig_fn(target, rest=False, weights=weights, check_humanoid=False, up=up)
+        rigged, _ = rig_fn(target, rest=False, weights=weights, check_humanoid=False, up=up, forward=forward)
     except (SplatrigError, FileNotFoundError, RuntimeError) as e:
         raise BaselineUnavailable(f"splatrig.rig failed ({e})") from None
     return Prediction.from_rig(rigged)
@@ -92,7 +95,7 @@ def _weights_method(fn: Callable[[Case], np.ndarray], mesh_only: bool) -> Callab
 
 
 RUNNERS: dict[str, Callable[[Case], Prediction]] = {
-    "ours": _ours,
+    "ours": ours,
     "nearest": _weights_method(lambda c: nearest_bone_weights(c.points, c.heads, c.tails, c.present), False),
     "harmonic": _weights_method(
         lambda c: harmonic_weights(c.points, c.faces, c.heads, c.tails, c.present, c.height), True
@@ -150,7 +153,7 @@ def evaluate(
     are glTF/VRM, +Y up).
     """
     runners = dict(RUNNERS)
-    runners["ours"] = functools.partial(_ours, weights=weights, up=up)
+    runners["ours"] = functools.partial(ours, weights=weights, up=up)
     results: list[Result] = []
     notes: list[str] = []
     for path in characters:

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from ..conventions import axis_name, up_hint
+from ..conventions import axis_name, forward_hint, up_hint
 from ..errors import SplatrigError
 from ..gaussians import Gaussians
 from ..rigfile import Rig
@@ -68,6 +68,11 @@ CRITIC_MARGIN = 1.0
 CONSISTENCY_WEIGHT = 0.2
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
+#: With a forward hint, a candidate competes only if it faces this close to the hint: with
+#: an up hint that keeps the yaws 0, ±30° and ±60° (a posed character turned from the
+#: hinted facing still finds its nearest); without one, some signed axis of any frame lies
+#: within 55° of the hint, so at least four axis turns remain.
+FORWARD_TOLERANCE = np.radians(60.0)
 
 
 def mirror_disagreement(heads: torch.Tensor, heads_of_mirror: torch.Tensor) -> torch.Tensor:
@@ -75,6 +80,17 @@ def mirror_disagreement(heads: torch.Tensor, heads_of_mirror: torch.Tensor) -> t
     mirrored left-right in the working frame -> (K,) mean distance between the second and
     the mirror image of the first (x -> -x, each bone swapped for its other-side twin)."""
     return (mirror_bone_points(heads) - heads_of_mirror).norm(dim=-1).mean(-1)
+
+
+def admissible(frames: torch.Tensor, up: torch.Tensor | None, forward: torch.Tensor | None) -> torch.Tensor:
+    """(K,) bool: which of (K, 3, 3) candidate frames (rows: W's x, y, z in the input frame)
+    keep to the hints, each unit (3,) or None: up (W's +y) within :data:`UP_TOLERANCE` of
+    ``up``, facing (W's +z) within :data:`FORWARD_TOLERANCE` of ``forward``."""
+    keep = torch.ones(frames.shape[0], dtype=torch.bool, device=frames.device)
+    for row, hint, tolerance in ((1, up, UP_TOLERANCE), (2, forward, FORWARD_TOLERANCE)):
+        if hint is not None:  # (the slack keeps yaws exactly at the tolerance in)
+            keep &= frames[:, row] @ hint.to(frames) >= np.cos(tolerance) - 1e-5
+    return keep
 
 
 def pose_inconsistency(bones: BoneOutputs) -> torch.Tensor:
@@ -138,7 +154,12 @@ class Rigger:
 
     @torch.no_grad()
     def frame(
-        self, points: torch.Tensor, seed: int = 0, search: bool = True, up: torch.Tensor | None = None
+        self,
+        points: torch.Tensor,
+        seed: int = 0,
+        search: bool = True,
+        up: torch.Tensor | None = None,
+        forward: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Coarse stage on (S, 3) shape points, checked by the fine stage.
 
@@ -152,7 +173,10 @@ class Rigger:
         shape itself, so the result turns with the input (equivariance). An ``up`` hint
         (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
         turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
-        facing is searched; the mirror check then weighs ``MIRROR_WEIGHT_UPRIGHT``.
+        facing is searched; the mirror check then weighs ``MIRROR_WEIGHT_UPRIGHT``. A
+        ``forward`` hint (3,) (the unit direction the character faces) keeps only the
+        candidates that face within ``FORWARD_TOLERANCE`` of it (:func:`admissible`), the
+        first of the yaws facing it exactly.
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
@@ -171,18 +195,21 @@ class Rigger:
             return centre[0], scale[0], m, rough
         if up is None:
             turns = AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)
-        else:  # yaws from the shape's thinnest axis (its middle one where that is the up)
-            turns = upright_frames(up, pca[0][:, [2, 1]].T)
-        cands = torch.cat([m[None], turns])  # (25, 3, 3), or (13, 3, 3) with a hint
+        else:  # yaws from the hinted facing, else the shape's thinnest axis (or its middle one)
+            facings = pca[0][:, [2, 1]].T
+            if forward is not None:
+                facings = torch.cat([forward[None].to(facings), facings])
+            turns = upright_frames(up, facings)
+        cands = torch.cat([m[None], turns])  # (25, 3, 3), or (13, 3, 3) with an up hint
+        kept = torch.nonzero(admissible(cands, up, forward))[:, 0]  # never empty (see the tolerances)
+        cands = cands[kept]
         sample = (points[order[: self.model.cfg.fine.num_points]] - centre) / scale
-        x = sample[None] @ cands.transpose(1, 2)  # (25, n, 3)
+        x = sample[None] @ cands.transpose(1, 2)  # (K, n, 3)
         with self.amp:
             lat, _, out = self.model.fine(x, None)
             critic = None if self.model.critic is None else self.model.critic(lat).float()
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
-        if up is not None and torch.acos((m[1] @ up.to(m)).clamp(-1, 1)) > UP_TOLERANCE:
-            fit[0] = torch.inf
         if critic is not None:
             # The critic vetoes only frames it calls wrong *and* scores well below its
             # favourite (lying down, mostly); it is far less sure of front against back,
@@ -201,7 +228,7 @@ class Rigger:
         weight = MIRROR_WEIGHT if up is None else MIRROR_WEIGHT_UPRIGHT
         inconsistent = pose_inconsistency(bones)[top]
         best = int(top[(fit[top] + weight * disagree + CONSISTENCY_WEIGHT * inconsistent).argmin()])
-        if best == 0:
+        if kept[best] == 0:
             return centre[0], scale[0], m, rough
         return centre[0], scale[0], cands[best], bones.posed_heads[best]
 
@@ -286,9 +313,10 @@ class Rigger:
         search: bool = True,
         up: np.ndarray | None = None,
         mirror: bool = True,
+        forward: np.ndarray | None = None,
     ) -> Prediction:
-        """Rig one shape; deterministic for a given ``seed``. ``search``, ``up`` (3,): see
-        :meth:`frame`; ``mirror``: see :meth:`bones`."""
+        """Rig one shape; deterministic for a given ``seed``. ``search``, ``up`` (3,),
+        ``forward`` (3,): see :meth:`frame`; ``mirror``: see :meth:`bones`."""
         dev = self.device
         pts = _tensor(shape.points, dev)
         nrm = _tensor(shape.normals, dev)
@@ -297,8 +325,11 @@ class Rigger:
                 :MAX_SHAPE_POINTS
             ]
             pts, nrm = pts[keep.to(dev)], None if nrm is None else nrm[keep.to(dev)]
-        up_t = None if up is None else torch.nn.functional.normalize(_tensor(up, dev), dim=0)
-        centre, scale, m, rough = self.frame(pts, seed, search, up_t)
+        up_t, fw_t = (
+            None if v is None else torch.nn.functional.normalize(_tensor(v, dev), dim=0)
+            for v in (up, forward)
+        )
+        centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t)
 
         def to_w(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
             return ((x - centre) / scale) @ rot.transpose(0, 1)
@@ -392,6 +423,7 @@ def rig(
     rest: bool = True,
     check_humanoid: bool = True,
     up: str | Sequence[float] | None = "auto",
+    forward: str | Sequence[float] | None = None,
 ) -> tuple[Rig, Gaussians | Mesh | None]:
     """Rig a humanoid splat set or mesh: ``rig, rest = splatrig.rig("character.ply")``.
 
@@ -411,6 +443,9 @@ def rig(
             format's own up where its specification fixes one (glTF/GLB/VRM: +Y, from
             the file name or a loaded mesh's ``path``), else any orientation; ``"any"``
             or None: search every orientation.
+        forward: the direction the character faces where it is known (``"+z"``, ``"-x"``
+            or three numbers, across ``up``): the search then keeps to within 60° of it.
+            Give it when a rig comes out facing backwards (left and right swapped).
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
@@ -424,6 +459,7 @@ def rig(
         path = os.fspath(source)
     try:
         up_vec = up_hint(up, path or getattr(source, "path", None))
+        forward_vec = forward_hint(forward, up_vec)
     except ValueError as e:
         raise SplatrigError(str(e), path) from None
     if path is not None:
@@ -435,7 +471,7 @@ def rig(
     else:
         raise SplatrigError(f"cannot rig a {type(source).__name__}: give splats, a mesh or a file", path)
     rigger = _rigger(None if weights is None else os.fspath(weights), str(device))
-    rigged = rigger.rig_points(shape, seed=seed, up=up_vec).rig
+    rigged = rigger.rig_points(shape, seed=seed, up=up_vec, forward=forward_vec).rig
     rigged.source = path or getattr(source, "path", "") or ""
     if up_vec is not None:  # the user or the format told us: the rig file has a field for it
         rigged.up_axis = axis_name(up_vec)
