@@ -84,7 +84,7 @@ def main() -> None:
         [
             "# Forward hint on the real characters",
             "",
-            f"Produced by `python {Path(__file__).name}`. "
+            "Produced by `python benchmarks/facing_hint.py`. "
             "Every case is rigged with up +y; 'told' adds the forward hint. Distances in percent of "
             "height; weight error ½ L1.",
             "",
