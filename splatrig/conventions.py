@@ -107,6 +107,16 @@ def axis_name(v: np.ndarray) -> str:
     return ",".join(f"{c:.4f}" for c in v)
 
 
+def nearest_axis(v: np.ndarray) -> str:
+    """(3,) direction -> the nearest signed coordinate axis, ``"+Z"``, with the angle to it
+    where that is 5° or more (``"+Z~24°"``): how the rig command reports a frame."""
+    v = np.asarray(v, dtype=np.float64) / np.linalg.norm(v)
+    k = int(np.argmax(np.abs(v)))
+    name = ("+" if v[k] > 0 else "-") + "XYZ"[k]
+    angle = float(np.degrees(np.arccos(min(1.0, abs(v[k])))))
+    return name if angle < 5.0 else f"{name}~{angle:.0f}°"
+
+
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     """(..., 4) w,x,y,z -> x,y,z,w (Warp's order)."""
     return np.concatenate([q[..., 1:4], q[..., :1]], axis=-1)

@@ -76,6 +76,13 @@ class Rig:
         """(52, 3) bone tails in the canonical T-pose rest."""
         return _apply(self.pose_to_rest, self.tails)
 
+    def input_direction(self, canonical: np.ndarray) -> np.ndarray:
+        """(3,) unit direction of the input's frame that the rig turns into the (3,)
+        ``canonical`` one: ``conventions.UP`` gives the input's up as rigged,
+        ``conventions.FORWARD`` the way the character was found to face."""
+        v = self.canonical_from_input[:3, :3].astype(np.float64).T @ np.asarray(canonical, np.float64)
+        return v / np.linalg.norm(v)
+
     def dense_weights(self) -> np.ndarray:
         """(N, 52) float32 weights."""
         dense = np.zeros((self.num_points, NUM_BONES), dtype=np.float32)

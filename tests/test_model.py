@@ -530,6 +530,7 @@ def test_training_resumes_into_a_critic_run(tmp_path):
 
 def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     from splatrig.cli import main
+    from splatrig.conventions import FORWARD, UP, nearest_axis
     from splatrig.gaussians import Gaussians, save_ply
     from splatrig.rigfile import load_rig
 
@@ -546,7 +547,12 @@ def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     assert not (tmp_path / "bad.rig.safetensors").exists()
     # (--up=-z: argparse would read a bare "-z" as an option.)
     assert main([*base, str(tmp_path / "z.rig.safetensors"), "--up=-z"]) == 0
+    printed = capsys.readouterr().out
     hinted = load_rig(tmp_path / "z.rig.safetensors")
+    # It prints the frame it found as axes of the input (the untrained network's hips turn
+    # it freely, so only the agreement with the rig file is known).
+    up, facing = (nearest_axis(hinted.input_direction(d)) for d in (UP, FORWARD))
+    assert f"(up {up}, facing {facing})" in printed
     assert hinted.num_points == len(capsules["points"][0])
     assert hinted.up_axis == "-Z"  # the hint is recorded as the input's up axis
 

@@ -25,6 +25,23 @@ def test_round_trip(tmp_path):
     assert back.units == "m" and back.source == "x.ply"
 
 
+def test_input_direction_undoes_the_canonical_frame():
+    """A Z-up input facing -X, scaled by 2 into the canonical frame (+Y up, facing +Z)."""
+    from splatrig.conventions import FORWARD, LEFT, UP, nearest_axis
+
+    rig = _rig()
+    turn = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])  # rows: canonical x, y, z
+    rig.canonical_from_input = np.eye(4, dtype=np.float32)
+    rig.canonical_from_input[:3, :3] = 2.0 * turn
+    rig.canonical_from_input[:3, 3] = [5.0, -1.0, 3.0]
+    np.testing.assert_allclose(rig.input_direction(UP), [0, 0, 1], atol=1e-7)
+    np.testing.assert_allclose(rig.input_direction(FORWARD), [-1, 0, 0], atol=1e-7)
+    np.testing.assert_allclose(rig.input_direction(LEFT), [0, -1, 0], atol=1e-7)
+    assert [nearest_axis(rig.input_direction(d)) for d in (UP, FORWARD)] == ["+Z", "-X"]
+    tilted = [np.sin(np.radians(24.0)), 0.0, -np.cos(np.radians(24.0))]
+    assert nearest_axis(tilted) == "-Z~24°" and nearest_axis([0.0, 3.0, 0.1]) == "+Y"
+
+
 def test_bad_rigs_name_the_problem(tmp_path):
     rig = _rig()
     with pytest.raises(SplatrigError, match="sum to 1"):

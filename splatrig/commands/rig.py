@@ -81,6 +81,7 @@ def save_rest(rest, path: Path, source: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import splatrig
+    from splatrig.conventions import FORWARD, UP, nearest_axis
     from splatrig.errors import SplatrigError
     from splatrig.rigfile import save_rig
 
@@ -113,7 +114,10 @@ def run(args: argparse.Namespace) -> int:
                 save_rest(rest, rest_path, src)
             extra = f", rest pose -> {rest_path}" if rest_path else ""
             took = time.perf_counter() - t0
-            print(f"{src}: {rig.num_points} points rigged in {took:.2f} s -> {rig_path}{extra}")
+            # The frame it found, so that a rig facing backwards is seen (and fixed: --forward).
+            up, facing = (nearest_axis(rig.input_direction(d)) for d in (UP, FORWARD))
+            frame = f"up {up}, facing {facing}"
+            print(f"{src}: {rig.num_points} points rigged in {took:.2f} s ({frame}) -> {rig_path}{extra}")
         except SplatrigError as e:
             failed.append(src)
             print(f"{src}: FAILED: {e.problem if e.path else e}")
