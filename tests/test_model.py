@@ -244,8 +244,9 @@ def test_frame_search_keeps_to_an_up_hint(tiny_model, capsules):
 
 
 def test_frame_search_keeps_to_a_forward_hint(tiny_model, capsules):
-    """With a forward hint, alone or with an up hint, the picked frame faces within 60° of
-    it, for every facing across each up (no single frame could be near them all)."""
+    """With a forward hint, alone or with an up hint, the picked frame faces it (within the
+    coarse frame's tolerance), for every facing across each up (no single frame could be
+    near them all)."""
     rigger = Rigger(model=tiny_model)
     pts = capsules["points"][1]
     eye = torch.eye(3)
@@ -260,12 +261,29 @@ def test_frame_search_keeps_to_a_forward_hint(tiny_model, capsules):
 
 
 def test_admissible_frames_keep_to_both_hints():
-    yaw = G.yaw_rotation(torch.arange(12) * (np.pi / 6))  # W faces (-sin a, 0, cos a)
+    yaw = G.yaw_rotation(torch.arange(36) * (np.pi / 18))  # W faces (-sin a, 0, cos a), 10° steps
     up, forward = torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 1.0])
     assert admissible(yaw, None, None).all()
     assert admissible(yaw, up, None).all() and not admissible(yaw, -up, None).any()
-    # Facing +z within 60°: the yaws 0, ±30° and ±60° (steps 0, 1, 2, 10, 11).
-    assert torch.nonzero(admissible(yaw, up, forward))[:, 0].tolist() == [0, 1, 2, 10, 11]
+    # Facing +z within the tolerance (20°): the yaws 0, ±10° and ±20°.
+    assert torch.nonzero(admissible(yaw, up, forward))[:, 0].tolist() == [0, 1, 2, 34, 35]
+    assert np.isclose(FORWARD_TOLERANCE, np.radians(20.0))
+
+
+def test_facing_frames_keep_the_facing_and_step_the_roll():
+    pca = G.random_rotation(1, torch.Generator().manual_seed(5))[0].double()
+    forward = torch.tensor([0.5, 0.2, -1.0], dtype=torch.float64)
+    frames = G.facing_frames(forward, pca.T, num_rolls=12)
+    assert frames.shape == (12, 3, 3)
+    torch.testing.assert_close(frames @ frames.transpose(1, 2), torch.eye(3).double().expand(12, 3, 3))
+    torch.testing.assert_close(torch.det(frames), torch.ones(12).double())  # right-handed
+    torch.testing.assert_close(frames[:, 2], (forward / forward.norm()).expand(12, 3))  # W's +z
+    # The first's up is the longest axis made perpendicular to the facing; rolls of 30°.
+    unit = forward / forward.norm()
+    longest = pca[:, 0] - (pca[:, 0] @ unit) * unit
+    assert float(frames[0, 1] @ longest / longest.norm()) > 1 - 1e-9
+    steps = (frames[:, 1] * frames.roll(-1, 0)[:, 1]).sum(-1)
+    torch.testing.assert_close(steps, torch.full((12,), np.cos(np.pi / 6)).double())
 
 
 def test_up_hints_are_parsed_or_refused_by_name(tmp_path):

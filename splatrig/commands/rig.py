@@ -32,7 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--forward",
         metavar="AXIS",
         help="the direction the characters face where known (+z, --forward=-x, or x,y,z): the "
-        "search keeps to within 60 degrees of it; give it when a rig comes out facing backwards",
+        "frame then faces it (with --up, the frame is given); give it when a rig comes out "
+        "facing backwards",
     )
     p.add_argument(
         "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"

@@ -30,6 +30,7 @@ from ..skeleton import NUM_LEVELS, PARENTS
 from .geometry import (
     AXIS_TURNS,
     centre_and_scale,
+    facing_frames,
     hand_focus_indices,
     orient_normals,
     pca_frame,
@@ -68,11 +69,11 @@ CRITIC_MARGIN = 1.0
 CONSISTENCY_WEIGHT = 0.2
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
-#: With a forward hint, a candidate competes only if it faces this close to the hint: with
-#: an up hint that keeps the yaws 0, ±30° and ±60° (a posed character turned from the
-#: hinted facing still finds its nearest); without one, some signed axis of any frame lies
-#: within 55° of the hint, so at least four axis turns remain.
-FORWARD_TOLERANCE = np.radians(60.0)
+#: With a forward hint, the coarse frame competes only if it faces this close to the hint
+#: (the other candidates face it exactly; the hips refinement corrects a turned pose). On
+#: the real characters, told their facing axis, this put all 32 cases the right way round
+#: (mean bone error 12.9 %), where keeping the yaws within 60° of it put 27 (14.7 %).
+FORWARD_TOLERANCE = np.radians(20.0)
 
 
 def mirror_disagreement(heads: torch.Tensor, heads_of_mirror: torch.Tensor) -> torch.Tensor:
@@ -174,9 +175,11 @@ class Rigger:
         (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
         turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
         facing is searched; the mirror check then weighs ``MIRROR_WEIGHT_UPRIGHT``. A
-        ``forward`` hint (3,) (the unit direction the character faces) keeps only the
-        candidates that face within ``FORWARD_TOLERANCE`` of it (:func:`admissible`), the
-        first of the yaws facing it exactly.
+        ``forward`` hint (3,) (the unit direction the character faces) is trusted: with
+        the up the frame is the hinted one; alone, 12 rolls about it
+        (:func:`~.geometry.facing_frames`) replace the axis turns, so that only the up is
+        searched. The coarse frame competes where it keeps to the hints
+        (:func:`admissible`).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
@@ -193,15 +196,17 @@ class Rigger:
         rough = heads_p[0] @ rot[0].transpose(0, 1)
         if not search:
             return centre[0], scale[0], m, rough
-        if up is None:
+        axes = pca[0].T  # the shape's principal axes, longest first
+        if up is not None and forward is not None:  # the frame is given
+            turns = upright_frames(up, torch.cat([forward[None].to(axes), axes[[2, 1]]]), num_yaws=1)
+        elif up is not None:  # yaws from the shape's thinnest axis (its middle one where that is up)
+            turns = upright_frames(up, axes[[2, 1]])
+        elif forward is not None:  # rolls from the longest axis (a standing body's height)
+            turns = facing_frames(forward, axes)
+        else:
             turns = AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)
-        else:  # yaws from the hinted facing, else the shape's thinnest axis (or its middle one)
-            facings = pca[0][:, [2, 1]].T
-            if forward is not None:
-                facings = torch.cat([forward[None].to(facings), facings])
-            turns = upright_frames(up, facings)
-        cands = torch.cat([m[None], turns])  # (25, 3, 3), or (13, 3, 3) with an up hint
-        kept = torch.nonzero(admissible(cands, up, forward))[:, 0]  # never empty (see the tolerances)
+        cands = torch.cat([m[None], turns])  # (25, 3, 3); (13, 3, 3) with a hint; (2, 3, 3) with both
+        kept = torch.nonzero(admissible(cands, up, forward))[:, 0]  # the turns always keep to them
         cands = cands[kept]
         sample = (points[order[: self.model.cfg.fine.num_points]] - centre) / scale
         x = sample[None] @ cands.transpose(1, 2)  # (K, n, 3)
@@ -444,7 +449,8 @@ def rig(
             the file name or a loaded mesh's ``path``), else any orientation; ``"any"``
             or None: search every orientation.
         forward: the direction the character faces where it is known (``"+z"``, ``"-x"``
-            or three numbers, across ``up``): the search then keeps to within 60° of it.
+            or three numbers, across ``up``): the frame then faces it, and with ``up``
+            the frame is given (the hips refinement still turns it to the pose).
             Give it when a rig comes out facing backwards (left and right swapped).
 
     Returns:
