@@ -4,9 +4,7 @@ axis across +Y nearest its true facing, from the ground-truth hips).
 
 Prints one row per case and the means, and saves them to
 ``benchmarks/results/facing_hint.md``. ``--characters DIR`` (default
-``../shared/data/characters``), ``--animations N`` posed frames per character (default 2),
-``--up any`` rigs without the up hint (the facing told alone; report
-``facing_hint_no_up.md``).
+``../shared/data/characters``), ``--animations N`` posed frames per character (default 2).
 """
 
 from __future__ import annotations
@@ -44,12 +42,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--characters", default=str(ROOT.parent.parent / "shared" / "data" / "characters"))
     ap.add_argument("--animations", type=int, default=2)
-    ap.add_argument("--up", default="+y", help="the up hint of both runs (any: none)")
-    ap.add_argument("--out", default=None, help="default: results/facing_hint.md (_no_up with --up any)")
+    ap.add_argument("--out", default=str(ROOT / "results" / "facing_hint.md"))
     args = ap.parse_args()
-    out = args.out or str(
-        ROOT / "results" / ("facing_hint_no_up.md" if args.up == "any" else "facing_hint.md")
-    )
 
     lines = [
         "| case | told | facing err ° | CD-J2J % | bone err % | weight err "
@@ -65,7 +59,7 @@ def main() -> None:
             told = max(ACROSS, key=lambda k: float(np.dot(ACROSS[k], truth)))
             row = []
             for forward in (None, told):
-                pred = ours(case, up=None if args.up == "any" else args.up, forward=forward)
+                pred = ours(case, up="+y", forward=forward)
                 s = score(case, pred)
                 row += [facing_error(pred.heads, truth)] + [s[k] for k in KEYS]
             rows.append(row)
@@ -90,8 +84,8 @@ def main() -> None:
         [
             "# Forward hint on the real characters",
             "",
-            f"Produced by `python benchmarks/facing_hint.py --up {args.up}`. "
-            f"Every case is rigged with up {args.up}; 'told' adds the forward hint. Distances in percent of "
+            "Produced by `python benchmarks/facing_hint.py`. "
+            "Every case is rigged with up +y; 'told' adds the forward hint. Distances in percent of "
             "height; weight error ½ L1.",
             "",
             *lines,
@@ -100,9 +94,9 @@ def main() -> None:
             "",
         ]
     )
-    Path(out).write_text(text)
+    Path(args.out).write_text(text)
     print(summary)
-    print(f"wrote {out}")
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -83,17 +83,21 @@ def up_hint(spec: str | Sequence[float] | None, path: str | os.PathLike | None =
         raise ValueError(f"{e} (or auto, any)") from None
 
 
-def forward_hint(spec: str | Sequence[float] | None, up: np.ndarray | None = None) -> np.ndarray | None:
+def forward_hint(spec: str | Sequence[float] | None, up: np.ndarray | None) -> np.ndarray | None:
     """The direction the character faces, where the user knows it: (3,) unit vector, or None.
 
     ``spec``: None (unknown: the frame search decides) or an axis / three numbers
-    (:func:`axis_vector`). ValueError for anything else, and for a facing within
-    :data:`MIN_FORWARD_TO_UP` degrees of the ``up`` hint (no upright character faces that way).
+    (:func:`axis_vector`). It completes an ``up`` hint into the whole frame, so ValueError
+    without one (a facing alone leaves upside down open, and measured worse than no hint
+    on posed characters), for a facing within :data:`MIN_FORWARD_TO_UP` degrees of the up,
+    and for anything that is not a direction.
     """
     if spec is None:
         return None
     v = axis_vector(spec, "forward")
-    if up is not None and abs(float(v @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP)):
+    if up is None:
+        raise ValueError("a forward direction needs the up direction too (--up, or a glTF/GLB/VRM file)")
+    if abs(float(v @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP)):
         raise ValueError(f"the forward direction {spec!r} lies along the up direction; give one across it")
     return v
 

@@ -244,9 +244,9 @@ def test_frame_search_keeps_to_an_up_hint(tiny_model, capsules):
 
 
 def test_frame_search_keeps_to_a_forward_hint(tiny_model, capsules):
-    """With a forward hint, alone or with an up hint, the picked frame faces it (within the
-    coarse frame's tolerance), for every facing across each up (no single frame could be
-    near them all)."""
+    """With an up and a forward hint the picked frame keeps to both (within the coarse
+    frame's tolerances), for every facing across each up (no single frame could be near
+    them all); a forward hint alone is refused."""
     rigger = Rigger(model=tiny_model)
     pts = capsules["points"][1]
     eye = torch.eye(3)
@@ -256,8 +256,8 @@ def test_frame_search_keeps_to_a_forward_hint(tiny_model, capsules):
                 m = rigger.frame(pts, up=up, forward=forward)[2]
                 assert float(m[1] @ up) > np.cos(np.radians(30.0)) - 1e-5
                 assert float(m[2] @ forward) > np.cos(FORWARD_TOLERANCE) - 1e-5
-                m = rigger.frame(pts, forward=forward)[2]
-                assert float(m[2] @ forward) > np.cos(FORWARD_TOLERANCE) - 1e-5
+    with pytest.raises(ValueError, match="needs an up"):
+        rigger.frame(pts, forward=eye[2])
 
 
 def test_admissible_frames_keep_to_both_hints():
@@ -268,22 +268,6 @@ def test_admissible_frames_keep_to_both_hints():
     # Facing +z within the tolerance (20°): the yaws 0, ±10° and ±20°.
     assert torch.nonzero(admissible(yaw, up, forward))[:, 0].tolist() == [0, 1, 2, 34, 35]
     assert np.isclose(FORWARD_TOLERANCE, np.radians(20.0))
-
-
-def test_facing_frames_keep_the_facing_and_step_the_roll():
-    pca = G.random_rotation(1, torch.Generator().manual_seed(5))[0].double()
-    forward = torch.tensor([0.5, 0.2, -1.0], dtype=torch.float64)
-    frames = G.facing_frames(forward, pca.T, num_rolls=12)
-    assert frames.shape == (12, 3, 3)
-    torch.testing.assert_close(frames @ frames.transpose(1, 2), torch.eye(3).double().expand(12, 3, 3))
-    torch.testing.assert_close(torch.det(frames), torch.ones(12).double())  # right-handed
-    torch.testing.assert_close(frames[:, 2], (forward / forward.norm()).expand(12, 3))  # W's +z
-    # The first's up is the longest axis made perpendicular to the facing; rolls of 30°.
-    unit = forward / forward.norm()
-    longest = pca[:, 0] - (pca[:, 0] @ unit) * unit
-    assert float(frames[0, 1] @ longest / longest.norm()) > 1 - 1e-9
-    steps = (frames[:, 1] * frames.roll(-1, 0)[:, 1]).sum(-1)
-    torch.testing.assert_close(steps, torch.full((12,), np.cos(np.pi / 6)).double())
 
 
 def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
@@ -311,11 +295,14 @@ def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
         rig(path, up="sideways")
     assert e.value.path == str(path)  # refused before the file is even opened
     # A facing is parsed the same way, and refused where it lies along the up.
-    assert forward_hint(None, axis_vector("y")) is None
+    assert forward_hint(None, axis_vector("y")) is None and forward_hint(None, None) is None
     np.testing.assert_allclose(forward_hint("-x", axis_vector("y")), [-1, 0, 0])
-    np.testing.assert_allclose(forward_hint("0,1,1"), [0, 2**-0.5, 2**-0.5])  # no up: anything
+    np.testing.assert_allclose(forward_hint("1,0,1", axis_vector("-y")), [2**-0.5, 0, 2**-0.5])
     with pytest.raises(ValueError, match="forward direction"):
-        forward_hint("ahead")
+        forward_hint("ahead", axis_vector("y"))
+    with pytest.raises(SplatrigError, match="needs the up direction too") as e:
+        rig(path, up="any", forward="+z")  # a facing alone leaves upside down open
+    assert e.value.path == str(path)
     for along in ("+z", "0,0.2,1"):
         with pytest.raises(SplatrigError, match="lies along the up") as e:
             rig(path, up="-z", forward=along)

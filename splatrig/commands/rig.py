@@ -31,9 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--forward",
         metavar="AXIS",
-        help="the direction the characters face where known (+z, --forward=-x, or x,y,z): the "
-        "frame then faces it (with --up, the frame is given); give it when a rig comes out "
-        "facing backwards",
+        help="the direction the characters face where known (+z, --forward=-x, or x,y,z; needs "
+        "an up: --up, or a glTF/GLB/VRM file): the frame is then the hinted one; give it when a "
+        "rig comes out facing backwards",
     )
     p.add_argument(
         "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"

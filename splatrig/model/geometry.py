@@ -142,24 +142,6 @@ def upright_frames(up: torch.Tensor, facings: torch.Tensor, num_yaws: int = 12) 
     return yaw_rotation(angle) @ base
 
 
-def facing_frames(forward: torch.Tensor, ups: torch.Tensor, num_rolls: int = 12) -> torch.Tensor:
-    """Working frames whose +z is the given facing, at ``num_rolls`` even turns about it.
-
-    :func:`upright_frames` about ``forward`` with its axes renamed: the first frame's +y is
-    the first of ``ups`` that does not lie along ``forward``, made perpendicular to it.
-
-    Args:
-        forward: (3,) the input frame's direction the character faces (any length).
-        ups: (K, 3) candidate up directions, best first (e.g. the shape's longest axis).
-
-    Returns:
-        (num_rolls, 3, 3) rotations input -> W (rows: W's x, y, z in the input frame).
-    """
-    turned = upright_frames(forward, ups, num_rolls)  # rows: x', y' = forward, z' = an up
-    # W's y = z', z = y', and x = y x z = -x' keeps the frame right-handed.
-    return torch.stack([-turned[:, 0], turned[:, 2], turned[:, 1]], dim=1)
-
-
 def yaw_rotation(angle: torch.Tensor) -> torch.Tensor:
     """(...) angles in radians -> (..., 3, 3) rotations about +y (the working frame's up)."""
     c, s = torch.cos(angle), torch.sin(angle)

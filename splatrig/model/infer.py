@@ -30,7 +30,6 @@ from ..skeleton import NUM_LEVELS, PARENTS
 from .geometry import (
     AXIS_TURNS,
     centre_and_scale,
-    facing_frames,
     hand_focus_indices,
     orient_normals,
     pca_frame,
@@ -175,11 +174,9 @@ class Rigger:
         (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
         turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
         facing is searched; the mirror check then weighs ``MIRROR_WEIGHT_UPRIGHT``. A
-        ``forward`` hint (3,) (the unit direction the character faces) is trusted: with
-        the up the frame is the hinted one; alone, 12 rolls about it
-        (:func:`~.geometry.facing_frames`) replace the axis turns, so that only the up is
-        searched. The coarse frame competes where it keeps to the hints
-        (:func:`admissible`).
+        ``forward`` hint (3,) (the unit direction the character faces; only with ``up``)
+        completes the frame, which is then the hinted one; the coarse frame competes where
+        it keeps to the hints (:func:`admissible`).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
@@ -196,16 +193,15 @@ class Rigger:
         rough = heads_p[0] @ rot[0].transpose(0, 1)
         if not search:
             return centre[0], scale[0], m, rough
-        axes = pca[0].T  # the shape's principal axes, longest first
-        if up is not None and forward is not None:  # the frame is given
-            turns = upright_frames(up, torch.cat([forward[None].to(axes), axes[[2, 1]]]), num_yaws=1)
-        elif up is not None:  # yaws from the shape's thinnest axis (its middle one where that is up)
-            turns = upright_frames(up, axes[[2, 1]])
-        elif forward is not None:  # rolls from the longest axis (a standing body's height)
-            turns = facing_frames(forward, axes)
-        else:
+        if forward is not None and up is None:
+            raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
+        if up is None:
             turns = AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)
-        cands = torch.cat([m[None], turns])  # (25, 3, 3); (13, 3, 3) with a hint; (2, 3, 3) with both
+        elif forward is None:  # yaws from the shape's thinnest axis (its middle one where that is up)
+            turns = upright_frames(up, pca[0][:, [2, 1]].T)
+        else:  # the hinted frame (the thinnest and middle axes only guard a forward along up)
+            turns = upright_frames(up, torch.cat([forward[None].to(m), pca[0][:, [2, 1]].T]), num_yaws=1)
+        cands = torch.cat([m[None], turns])  # (25, 3, 3); (13, 3, 3) with an up hint; (2, 3, 3) with both
         kept = torch.nonzero(admissible(cands, up, forward))[:, 0]  # the turns always keep to them
         cands = cands[kept]
         sample = (points[order[: self.model.cfg.fine.num_points]] - centre) / scale
@@ -449,9 +445,9 @@ def rig(
             the file name or a loaded mesh's ``path``), else any orientation; ``"any"``
             or None: search every orientation.
         forward: the direction the character faces where it is known (``"+z"``, ``"-x"``
-            or three numbers, across ``up``): the frame then faces it, and with ``up``
-            the frame is given (the hips refinement still turns it to the pose).
-            Give it when a rig comes out facing backwards (left and right swapped).
+            or three numbers, across ``up``; needs an up, given or the format's own):
+            the frame is then the hinted one (the hips refinement still turns it to the
+            pose). Give it when a rig comes out facing backwards (left and right swapped).
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
