@@ -79,12 +79,14 @@ def evaluate(
     search: bool = True,
     seed: int = HELD_OUT_SEED,
     true_up: bool = False,
+    true_forward: bool = False,
     **variety,
 ) -> list[dict[str, float]]:
     """Score ``n`` held-out characters; one row of metrics and subset labels each.
 
     ``true_up`` gives the rigger each character's true up direction as its up hint (what
-    a user who knows the file's up axis passes)."""
+    a user who knows the file's up axis passes); ``true_forward`` its true facing as well
+    (the whole frame: what is left is the network's own error)."""
     rows = []
     for i in range(n):
         if splats:
@@ -101,9 +103,12 @@ def evaluate(
         if rigger.device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        # Row 1 of the input -> canonical similarity: the input direction that becomes +Y.
-        up = s["canonical_from_input"][0, 1, :3].double().cpu().numpy() if true_up else None
-        pred = rigger.rig_points(shape, search=search, up=up)
+        # Rows 1 and 2 of the input -> canonical similarity: the input directions that
+        # become +Y (up) and +Z (the facing).
+        rows_of = s["canonical_from_input"][0, :3, :3].double().cpu().numpy()
+        up = rows_of[1] if true_up or true_forward else None
+        forward = rows_of[2] if true_forward else None
+        pred = rigger.rig_points(shape, search=search, up=up, forward=forward)
         seconds = time.perf_counter() - t0
         row = {**score(pred, s), "seconds": seconds}
         row["pose"] = ("t", "a", "random", "bank")[int(s["pose_kind"][0])]
@@ -160,6 +165,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--splats", action="store_true", help="rig capture-like splats of each character")
     p.add_argument("--no-search", action="store_true", help="trust the coarse frame (no 24-turn check)")
     p.add_argument("--true-up", action="store_true", help="give each character's true up as the up hint")
+    p.add_argument("--true-forward", action="store_true", help="give its true facing too (with the true up)")
     p.add_argument("--csv", default=None, help="write the per-character rows here")
     p.add_argument("--stages", action="store_true", help="also score the fine stage in the true frame")
     args = p.parse_args(argv)
@@ -177,6 +183,7 @@ def main(argv: list[str] | None = None) -> None:
         splats=args.splats,
         search=not args.no_search,
         true_up=args.true_up,
+        true_forward=args.true_forward,
     )
     if args.csv:
         with open(args.csv, "w", newline="") as f:
