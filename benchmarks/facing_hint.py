@@ -15,27 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
+from splatrig.conventions import UP
 from splatrig.evaluation.harness import character_cases, find_characters, ours
 from splatrig.evaluation.scoring import score
-from splatrig.skeleton import BONE_INDEX
+from splatrig.skeleton import facing
 
 ROOT = Path(__file__).resolve().parent
-UP = np.array([0.0, 1.0, 0.0])
 #: Axes a user may name as the facing of a Y-up character.
 ACROSS = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
 KEYS = ("cd_j2j", "bone_error", "weight_error")
 
 
-def true_facing(heads: np.ndarray) -> np.ndarray:
-    """(52, 3) ground-truth heads -> unit facing across +Y (left thigh minus right, x up)."""
-    left = heads[BONE_INDEX["LeftUpLeg"]] - heads[BONE_INDEX["RightUpLeg"]]
-    facing = np.cross(left - (left @ UP) * UP, UP)
-    return facing / np.linalg.norm(facing)
-
-
 def facing_error(pred_heads: np.ndarray, truth: np.ndarray) -> float:
     """Degrees between the predicted skeleton's facing and the true one."""
-    return float(np.degrees(np.arccos(np.clip(true_facing(pred_heads) @ truth, -1.0, 1.0))))
+    return float(np.degrees(np.arccos(np.clip(facing(pred_heads, UP) @ truth, -1.0, 1.0))))
 
 
 def main() -> None:
@@ -55,7 +48,7 @@ def main() -> None:
     for path in find_characters(args.characters):
         cases, _ = character_cases(path, args.animations, 1, splats=True)
         for case in cases:
-            truth = true_facing(case.heads)
+            truth = facing(case.heads, UP)
             told = max(ACROSS, key=lambda k: float(np.dot(ACROSS[k], truth)))
             row = []
             for forward in (None, told):

@@ -110,6 +110,15 @@ def ancestors(bone: int) -> list[int]:
     return out
 
 
+def facing(heads: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(52, 3) bone heads and (3,) unit up -> (3,) unit direction the hips face, across
+    ``up`` (left thigh minus right thigh, crossed with up): the way a person looking at
+    the character would say it faces, whatever its pose."""
+    left = heads[BONE_INDEX["LeftUpLeg"]] - heads[BONE_INDEX["RightUpLeg"]]
+    forward = np.cross(left - (left @ up) * up, up)
+    return forward / np.linalg.norm(forward)
+
+
 def full_name(name: str) -> str:
     """``"Hips"`` -> ``"mixamorig:Hips"``."""
     return MIXAMO_PREFIX + name

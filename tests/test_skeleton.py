@@ -60,3 +60,16 @@ def test_quaternion_matrix_round_trip_including_half_turns():
     # q and -q are the same rotation; compare up to sign.
     err = np.minimum(np.abs(back - q).max(1), np.abs(back + q).max(1))
     assert err.max() < 1e-12
+
+
+def test_facing_follows_the_hips_whatever_the_frame():
+    up = np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(S.facing(S.TEMPLATE_HEADS, up), [0, 0, 1], atol=1e-6)  # canonical: +Z
+    for angle in np.radians([30.0, 90.0, 180.0, 250.0]):
+        c, s = np.cos(angle), np.sin(angle)
+        yaw = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # about +Y: +Z -> (sin, 0, cos)
+        turned = S.TEMPLATE_HEADS @ yaw.T + np.array([3.0, -2.0, 1.0])
+        np.testing.assert_allclose(S.facing(turned, up), [s, 0.0, c], atol=1e-6)
+    # Turned so that its head points +Z and its face -Y: with up +Z it faces -Y.
+    lying = S.TEMPLATE_HEADS @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]).T
+    np.testing.assert_allclose(S.facing(lying, np.array([0.0, 0.0, 1.0])), [0, -1, 0], atol=1e-6)

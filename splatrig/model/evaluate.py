@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from ..factory.splats import sample_splats
+from ..skeleton import facing
 from .infer import Rigger, ShapeInput
 
 HELD_OUT_SEED = 2 * 10**9
@@ -85,8 +86,9 @@ def evaluate(
     """Score ``n`` held-out characters; one row of metrics and subset labels each.
 
     ``true_up`` gives the rigger each character's true up direction as its up hint (what
-    a user who knows the file's up axis passes); ``true_forward`` its true facing as well
-    (the whole frame: what is left is the network's own error)."""
+    a user who knows the file's up axis passes); ``true_forward`` the way its hips face
+    as well (:func:`~splatrig.skeleton.facing`: what a user looking at it would say; a
+    posed character may face away from its canonical frame's +Z)."""
     rows = []
     for i in range(n):
         if splats:
@@ -103,11 +105,10 @@ def evaluate(
         if rigger.device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        # Rows 1 and 2 of the input -> canonical similarity: the input directions that
-        # become +Y (up) and +Z (the facing).
-        rows_of = s["canonical_from_input"][0, :3, :3].double().cpu().numpy()
-        up = rows_of[1] if true_up or true_forward else None
-        forward = rows_of[2] if true_forward else None
+        # Row 1 of the input -> canonical similarity: the input direction that becomes +Y.
+        up_row = s["canonical_from_input"][0, 1, :3].double().cpu().numpy()
+        up = up_row / np.linalg.norm(up_row) if true_up or true_forward else None
+        forward = facing(s["heads"][0].double().cpu().numpy(), up) if true_forward else None
         pred = rigger.rig_points(shape, search=search, up=up, forward=forward)
         seconds = time.perf_counter() - t0
         row = {**score(pred, s), "seconds": seconds}
