@@ -24,6 +24,7 @@ import numpy as np
 
 from . import quaternion as quat
 from .errors import SplatrigError
+from .joint_clip import NamedJoints
 
 #: The six channel names BVH allows.
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -37,7 +38,7 @@ _MAX_JOINTS = 10_000
 
 
 @dataclass
-class Motion:
+class Motion(NamedJoints):
     """A parsed BVH clip (file axes and units).
 
     Attributes:
@@ -67,23 +68,8 @@ class Motion:
         self._columns = [np.arange(starts[j], starts[j + 1]) for j in range(len(self.channels))]
 
     @property
-    def num_joints(self) -> int:
-        return len(self.names)
-
-    @property
     def num_frames(self) -> int:
         return int(self.frames.shape[0])
-
-    @property
-    def fps(self) -> float:
-        return 1.0 / self.frame_time
-
-    def index(self, name: str) -> int:
-        """Index of joint ``name``; SplatrigError if absent."""
-        try:
-            return self.names.index(name)
-        except ValueError:
-            raise SplatrigError(f"no joint named {name!r}", self.path or None) from None
 
     def rotation_order(self, joint: int) -> str:
         """The joint's rotation axes in file order, e.g. ``"ZYX"`` ("" if none)."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SplatrigError
+from .joint_clip import NamedJoints
 from .skeleton import BONE_NAMES
 
 #: File suffixes read by :func:`load_gltf_motion`.
@@ -31,7 +32,7 @@ def _rotation_part(m: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class NodeMotion:
+class NodeMotion(NamedJoints):
     """One sampled glTF animation of a skinned character (file axes and units).
 
     Attributes:
@@ -53,22 +54,8 @@ class NodeMotion:
     animation: str = ""
 
     @property
-    def num_joints(self) -> int:
-        return len(self.names)
-
-    @property
     def num_frames(self) -> int:
         return int(self.world.shape[0])
-
-    @property
-    def fps(self) -> float:
-        return 1.0 / self.frame_time
-
-    def index(self, name: str) -> int:
-        try:
-            return self.names.index(name)
-        except ValueError:
-            raise SplatrigError(f"no joint named {name!r}", self.path or None) from None
 
     def world_transforms(self) -> np.ndarray:
         """(F, J, 4, 4) world joint frames."""
