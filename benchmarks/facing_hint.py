@@ -31,6 +31,13 @@ def facing_error(pred_heads: np.ndarray, truth: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(facing(pred_heads, UP) @ truth, -1.0, 1.0))))
 
 
+def cells(row) -> str:
+    """Table cells of one row of (facing err °, CD-J2J %, bone err %, weight err) x 2."""
+    return " | ".join(
+        f"{v:.0f}" if i % 4 == 0 else f"{v:.3f}" if i % 4 == 3 else f"{v:.2f}" for i, v in enumerate(row)
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--characters", default=str(ROOT.parent.parent / "shared" / "data" / "characters"))
@@ -56,19 +63,11 @@ def main() -> None:
                 s = score(case, pred)
                 row += [facing_error(pred.heads, truth)] + [s[k] for k in KEYS]
             rows.append(row)
-            cells = " | ".join(
-                f"{v:.0f}" if i % 4 == 0 else f"{v:.3f}" if i % 4 == 3 else f"{v:.2f}"
-                for i, v in enumerate(row)
-            )
-            lines.append(f"| {case.name} | {told} | {cells} |")
+            lines.append(f"| {case.name} | {told} | {cells(row)} |")
             print(lines[-1], flush=True)
     a = np.array(rows)
     right = (a[:, [0, 4]] < 45).sum(0)
-    mean = " | ".join(
-        f"{v:.0f}" if i % 4 == 0 else f"{v:.3f}" if i % 4 == 3 else f"{v:.2f}"
-        for i, v in enumerate(a.mean(0))
-    )
-    lines.append(f"| **mean** ({len(a)} cases) | | {mean} |")
+    lines.append(f"| **mean** ({len(a)} cases) | | {cells(a.mean(0))} |")
     summary = (
         f"Facing within 45° of the truth: {right[0]} of {len(a)} cases with the up hint alone, "
         f"{right[1]} told the facing axis too ({time.perf_counter() - start:.0f} s)."

@@ -102,22 +102,26 @@ def forward_hint(spec: str | Sequence[float] | None, up: np.ndarray | None) -> n
     return v
 
 
+def _nearest_axis(v: np.ndarray) -> tuple[str, float]:
+    """(3,) unit vector -> (``"+Y"``-style name of the nearest signed axis, |cosine| to it)."""
+    k = int(np.argmax(np.abs(v)))
+    return ("+" if v[k] > 0 else "-") + "XYZ"[k], float(abs(v[k]))
+
+
 def axis_name(v: np.ndarray) -> str:
     """(3,) unit vector -> ``"+Y"``-style name for a coordinate axis, else ``"x,y,z"``
     (the form a rig file's ``up_axis`` records)."""
-    k = int(np.argmax(np.abs(v)))
-    if abs(abs(v[k]) - 1.0) < 1e-9:
-        return ("+" if v[k] > 0 else "-") + "XYZ"[k]
+    name, cos = _nearest_axis(v)
+    if abs(cos - 1.0) < 1e-9:
+        return name
     return ",".join(f"{c:.4f}" for c in v)
 
 
 def nearest_axis(v: np.ndarray) -> str:
     """(3,) direction -> the nearest signed coordinate axis, ``"+Z"``, with the angle to it
     where that is 5° or more (``"+Z~24°"``): how the rig command reports a frame."""
-    v = np.asarray(v, dtype=np.float64) / np.linalg.norm(v)
-    k = int(np.argmax(np.abs(v)))
-    name = ("+" if v[k] > 0 else "-") + "XYZ"[k]
-    angle = float(np.degrees(np.arccos(min(1.0, abs(v[k])))))
+    name, cos = _nearest_axis(np.asarray(v, dtype=np.float64) / np.linalg.norm(v))
+    angle = float(np.degrees(np.arccos(min(1.0, cos))))
     return name if angle < 5.0 else f"{name}~{angle:.0f}°"
 
 

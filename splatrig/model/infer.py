@@ -181,6 +181,8 @@ class Rigger:
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
         """
+        if forward is not None and up is None:
+            raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
         gen = torch.Generator(device="cpu").manual_seed(seed)
         centre, scale = centre_and_scale(points[None])
         order = torch.randperm(points.shape[0], generator=gen).to(points.device)
@@ -193,8 +195,6 @@ class Rigger:
         rough = heads_p[0] @ rot[0].transpose(0, 1)
         if not search:
             return centre[0], scale[0], m, rough
-        if forward is not None and up is None:
-            raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
         if up is None:
             turns = AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)
         elif forward is None:  # yaws from the shape's thinnest axis (its middle one where that is up)
