@@ -317,6 +317,19 @@ def test_stylised_scales_move_children_with_their_parents():
     assert PARENTS[leg] == up_leg
 
 
+def test_style_scales_reach_the_chibi_bounds_they_are_given():
+    from splatrig.factory.proportions import sample_style_scales
+
+    g = torch.Generator().manual_seed(0)
+    s = sample_style_scales(4096, g, torch.device("cpu"), 1.0, 0.0, 4.5, 0.4)
+    head, leg = s[:, BONE_INDEX["Head"], 0], s[:, BONE_INDEX["LeftLeg"], 1]
+    assert head.max() <= 4.5 and head.max() > 4.3 and head.min() >= 1.0
+    assert leg.min() >= 0.4 and leg.min() < 0.45 and leg.max() <= 1.35
+    # Legs are scaled as a group: the thigh takes the shin's length scale.
+    torch.testing.assert_close(s[:, BONE_INDEX["LeftUpLeg"], 1], leg)
+    assert (s[:, BONE_INDEX["Head"]] == 1).all(1).float().mean().item() == pytest.approx(0.5, abs=0.05)
+
+
 def test_mirrored_bank_pose_is_the_mirror_image():
     from splatrig.factory.kinematics import forward_kinematics
     from splatrig.factory.poses import mirror_pose

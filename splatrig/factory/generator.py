@@ -57,7 +57,9 @@ class Variety:
         slot_share: probability of wearing an item of each proxy slot (slots left out: 0).
         stick_share / tail_share: probability of a hand-held stick / a tail.
         stylised_share: probability of stylised proportions; ``max_head_scale`` bounds
-            the head scale; ``asymmetric_share`` of the stylised ones scale sides apart.
+            the head scale, ``min_leg_scale`` the leg length scale (from below: chibi
+            characters have their hips at a third of their height or lower);
+            ``asymmetric_share`` of the stylised ones scale sides apart.
         pose_share: relative shares of T, A, random joint-limited and bank poses.
         extrapolate_share: probability (each) that muscle, weight, height, proportions
             are drawn from the wider box ``PHENOTYPE_RANGE`` instead of 0..1.
@@ -81,6 +83,7 @@ class Variety:
     tail_share: float = 0.05
     stylised_share: float = 0.3
     max_head_scale: float = 2.5
+    min_leg_scale: float = 0.65
     asymmetric_share: float = 0.15
     pose_share: dict[str, float] = field(
         default_factory=lambda: {"t": 0.1, "a": 0.15, "random": 0.45, "bank": 0.3}
@@ -348,7 +351,9 @@ class TorchGenerator:
         rot_at, heads, tails = t_pose_from_a_pose(heads_a, tails_a)
         dq_at = rigid_to_dual(rot_at, heads - (rot_at @ heads_a[..., None])[..., 0])
         verts = apply_dual(blend_dual_sparse(widx_t, wval_t, dq_at), verts)
-        scale = sample_style_scales(b, g, dev, v.stylised_share, v.asymmetric_share, v.max_head_scale)
+        scale = sample_style_scales(
+            b, g, dev, v.stylised_share, v.asymmetric_share, v.max_head_scale, v.min_leg_scale
+        )
         verts, heads, tails = stylise(verts, widx_t, wval_t, heads, tails, scale)
         stylised = (scale != 1).any(-1).any(-1)
 

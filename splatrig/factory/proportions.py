@@ -14,11 +14,11 @@ import torch
 from ..skeleton import BONE_INDEX, NUM_BONES, PARENTS, ancestors
 
 #: (bone names without side, axes (3 = uniform), low, high) of each stylised group;
-#: ``None`` as high means the caller's maximum head scale.
-STYLE_GROUPS: tuple[tuple[tuple[str, ...], tuple[int, ...] | int, float, float | None], ...] = (
+#: ``None`` as low means the caller's minimum leg scale, as high its maximum head scale.
+STYLE_GROUPS: tuple[tuple[tuple[str, ...], tuple[int, ...] | int, float | None, float | None], ...] = (
     (("Head",), 3, 1.0, None),
     (("Neck",), (1,), 0.8, 2.2),
-    (("UpLeg", "Leg"), (1,), 0.65, 1.35),
+    (("UpLeg", "Leg"), (1,), None, 1.35),
     (("UpLeg", "Leg"), (0, 2), 0.8, 1.3),
     (("Arm", "ForeArm"), (0,), 0.7, 1.4),
     (("Arm", "ForeArm"), (1, 2), 0.8, 1.3),
@@ -48,6 +48,7 @@ def sample_style_scales(
     share: float,
     asymmetric_share: float,
     max_head_scale: float,
+    min_leg_scale: float,
 ) -> torch.Tensor:
     """(B, 52, 3) per-bone axis scales: ones, except for a ``share`` of stylised characters.
 
@@ -58,6 +59,7 @@ def sample_style_scales(
     styled = torch.rand(batch, generator=generator, device=device) < share
     asym = torch.rand(batch, generator=generator, device=device) < asymmetric_share
     for suffixes, axes, lo, hi in STYLE_GROUPS:
+        lo = min_leg_scale if lo is None else lo
         hi = max_head_scale if hi is None else hi
         on = styled & (torch.rand(batch, generator=generator, device=device) < 0.5)
         u = torch.rand(batch, generator=generator, device=device)
