@@ -4,7 +4,8 @@ axis across +Y nearest its true facing, from the ground-truth hips).
 
 Prints one row per case and the means, and saves them to
 ``benchmarks/results/facing_hint.md``. ``--characters DIR`` (default
-``../shared/data/characters``), ``--animations N`` posed frames per character (default 2).
+``../shared/data/characters``), ``--animations N`` posed frames per character (default 2),
+``--weights FILE`` network weights (default: the shipped ones).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ def main() -> None:
     ap.add_argument("--characters", default=str(ROOT.parent.parent / "shared" / "data" / "characters"))
     ap.add_argument("--animations", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "results" / "facing_hint.md"))
+    ap.add_argument("--weights", default=None, help="network weights (default: the shipped ones)")
     args = ap.parse_args()
 
     lines = [
@@ -59,7 +61,7 @@ def main() -> None:
             told = max(ACROSS, key=lambda k: float(np.dot(ACROSS[k], truth)))
             row = []
             for forward in (None, told):
-                pred = ours(case, up="+y", forward=forward)
+                pred = ours(case, args.weights, up="+y", forward=forward)
                 s = score(case, pred)
                 row += [facing_error(pred.heads, truth)] + [s[k] for k in KEYS]
             rows.append(row)
@@ -72,11 +74,12 @@ def main() -> None:
         f"Facing within 45° of the truth: {right[0]} of {len(a)} cases with the up hint alone, "
         f"{right[1]} told the facing axis too ({time.perf_counter() - start:.0f} s)."
     )
+    weights = f" --weights {args.weights}" if args.weights else ""
     text = "\n".join(
         [
             "# Forward hint on the real characters",
             "",
-            "Produced by `python benchmarks/facing_hint.py`. "
+            f"Produced by `python benchmarks/facing_hint.py{weights}`. "
             "Every case is rigged with up +y; 'told' adds the forward hint. Distances in percent of "
             "height; weight error ½ L1.",
             "",
