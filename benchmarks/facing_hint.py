@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from splatrig.conventions import UP
+from splatrig.conventions import UP, axis_vector
 from splatrig.evaluation.harness import character_cases, find_characters, ours
 from splatrig.evaluation.scoring import score
 from splatrig.skeleton import facing
 
 ROOT = Path(__file__).resolve().parent
 #: Axes a user may name as the facing of a Y-up character.
-ACROSS = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
+ACROSS = {name: axis_vector(name) for name in ("+x", "-x", "+z", "-z")}
 KEYS = ("cd_j2j", "bone_error", "weight_error")
 
 
