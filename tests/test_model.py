@@ -533,6 +533,25 @@ def test_training_resumes_into_a_critic_run(tmp_path):
     assert model.critic is not None and model.cfg.critic
 
 
+def test_zero_budget_run_scores_its_init_weights(tmp_path):
+    """``--budget-min 0`` trains nothing and writes one validation row of the --init weights
+    (the baseline of a fine-tune's curve): the first run's last scores, up to the fp16 export."""
+    from splatrig.model import train
+
+    common = ["--asset", "none", "--generator", "capsule_character:CapsuleGenerator", "--batch", "2",
+              "--pool", "512", "--splat-share", "0", "--val-every", "1", "--val-batches", "1"]  # fmt: skip
+    train.main([*common, "--out", str(tmp_path / "a"), "--config", TINY.to_json(), "--budget-min", "0.003",
+                "--export", str(tmp_path / "a" / "w")])  # fmt: skip
+    shards = sorted(str(p) for p in (tmp_path / "a").glob("w.*.safetensors"))
+    train.main([*common, "--out", str(tmp_path / "b"), "--init", *shards, "--budget-min", "0"])
+    trained, baseline = ((tmp_path / r / "curve.csv").read_text().splitlines() for r in ("a", "b"))
+    header = baseline[0].split(",")
+    assert len(baseline) == 2 and baseline[1].split(",")[header.index("step")] == "0"
+    scores = [header.index(k) for k in ("joint_pct", "weight_err", "pose_to_rest_pct")]
+    last, first = trained[-1].split(","), baseline[1].split(",")
+    assert [float(last[i]) for i in scores] == pytest.approx([float(first[i]) for i in scores], rel=0.02)
+
+
 def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
     from splatrig.cli import main
     from splatrig.conventions import FORWARD, UP, nearest_axis
