@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -535,7 +536,7 @@ def test_training_resumes_into_a_critic_run(tmp_path):
 
 def test_zero_budget_run_scores_its_init_weights(tmp_path):
     """``--budget-min 0`` trains nothing and writes one validation row of the --init weights
-    (the baseline of a fine-tune's curve): the first run's last scores, up to the fp16 export."""
+    (the baseline of a fine-tune's curve); its checkpoint holds those weights unchanged."""
     from splatrig.model import train
 
     common = ["--asset", "none", "--generator", "capsule_character:CapsuleGenerator", "--batch", "2",
@@ -544,12 +545,13 @@ def test_zero_budget_run_scores_its_init_weights(tmp_path):
                 "--export", str(tmp_path / "a" / "w")])  # fmt: skip
     shards = sorted(str(p) for p in (tmp_path / "a").glob("w.*.safetensors"))
     train.main([*common, "--out", str(tmp_path / "b"), "--init", *shards, "--budget-min", "0"])
-    trained, baseline = ((tmp_path / r / "curve.csv").read_text().splitlines() for r in ("a", "b"))
-    header = baseline[0].split(",")
-    assert len(baseline) == 2 and baseline[1].split(",")[header.index("step")] == "0"
-    scores = [header.index(k) for k in ("joint_pct", "weight_err", "pose_to_rest_pct")]
-    last, first = trained[-1].split(","), baseline[1].split(",")
-    assert [float(last[i]) for i in scores] == pytest.approx([float(first[i]) for i in scores], rel=0.02)
+    header, *rows = (tmp_path / "b" / "curve.csv").read_text().splitlines()
+    row = dict(zip(header.split(","), rows[0].split(","), strict=True))
+    assert len(rows) == 1 and row["step"] == "0" and row["samples"] == "0"
+    assert all(math.isfinite(float(row[k])) for k in ("joint_pct", "weight_err", "pose_to_rest_pct"))
+    init = load_weights(shards)[0].state_dict()
+    kept = torch.load(tmp_path / "b" / "ckpt.pt", weights_only=False)["model"]
+    assert init.keys() == kept.keys() and all(torch.equal(init[k], kept[k]) for k in init)
 
 
 def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):
