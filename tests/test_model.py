@@ -509,20 +509,31 @@ def test_rig_command_batches_past_failures(tmp_path, tiny_model, capsules):
     assert not (out / "tiny.rig.safetensors").exists() and not (out / "broken.rig.safetensors").exists()
 
 
+#: ``train`` arguments for a few steps on capsule characters (no factory asset needed).
+CAPSULE_TRAINING = ["--asset", "none", "--generator", "capsule_character:CapsuleGenerator",
+                    "--batch", "2", "--pool", "512", "--splat-share", "0",
+                    "--val-every", "1", "--val-batches", "1"]  # fmt: skip
+
+
+def _train_tiny_on_capsules(out, minutes: float) -> list[str]:
+    """Train the TINY network on capsules for ``minutes`` into ``out``; its fp16 shards."""
+    from splatrig.model import train
+
+    train.main([*CAPSULE_TRAINING, "--out", str(out), "--config", TINY.to_json(),
+                "--budget-min", str(minutes), "--export", str(out / "w")])  # fmt: skip
+    return sorted(str(p) for p in out.glob("w.*.safetensors"))
+
+
 def test_training_resumes_into_a_critic_run(tmp_path):
     """Train a tiny network on capsules for a moment, then add and train the critic alone
     from its exported shards: the critic's own metric is logged, everything else is frozen
     (the same validation scores as a second critic run) and the export carries the critic."""
     from splatrig.model import train
 
-    common = ["--asset", "none", "--generator", "capsule_character:CapsuleGenerator", "--batch", "2",
-              "--pool", "512", "--splat-share", "0", "--val-every", "1", "--val-batches", "1"]  # fmt: skip
-    train.main([*common, "--out", str(tmp_path / "a"), "--config", TINY.to_json(), "--budget-min", "0.005",
-                "--export", str(tmp_path / "a" / "w")])  # fmt: skip
-    shards = sorted(str(p) for p in (tmp_path / "a").glob("w.*.safetensors"))
+    shards = _train_tiny_on_capsules(tmp_path / "a", 0.005)
     rows = []
     for run in ("b", "c"):
-        train.main([*common, "--out", str(tmp_path / run), "--init", *shards, "--part", "critic",
+        train.main([*CAPSULE_TRAINING, "--out", str(tmp_path / run), "--init", *shards, "--part", "critic",
                     "--budget-min", "0.005", "--export", str(tmp_path / run / "w")])  # fmt: skip
         rows.append((tmp_path / run / "curve.csv").read_text().splitlines())
     header = rows[0][0].split(",")
@@ -539,12 +550,8 @@ def test_zero_budget_run_scores_its_init_weights(tmp_path):
     (the baseline of a fine-tune's curve); its checkpoint holds those weights unchanged."""
     from splatrig.model import train
 
-    common = ["--asset", "none", "--generator", "capsule_character:CapsuleGenerator", "--batch", "2",
-              "--pool", "512", "--splat-share", "0", "--val-every", "1", "--val-batches", "1"]  # fmt: skip
-    train.main([*common, "--out", str(tmp_path / "a"), "--config", TINY.to_json(), "--budget-min", "0.003",
-                "--export", str(tmp_path / "a" / "w")])  # fmt: skip
-    shards = sorted(str(p) for p in (tmp_path / "a").glob("w.*.safetensors"))
-    train.main([*common, "--out", str(tmp_path / "b"), "--init", *shards, "--budget-min", "0"])
+    shards = _train_tiny_on_capsules(tmp_path / "a", 0.003)
+    train.main([*CAPSULE_TRAINING, "--out", str(tmp_path / "b"), "--init", *shards, "--budget-min", "0"])
     header, *rows = (tmp_path / "b" / "curve.csv").read_text().splitlines()
     row = dict(zip(header.split(","), rows[0].split(","), strict=True))
     assert len(rows) == 1 and row["step"] == "0" and row["samples"] == "0"

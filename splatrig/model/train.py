@@ -308,11 +308,14 @@ def main(argv: list[str] | None = None) -> None:
     batch = None
     losses = []
     rate_t, rate_n = time.time(), 0
-    # (what the final row reports when no step runs: a zero budget scores the --init weights)
-    lr = lr_at(min(1.0, state["seconds"] / budget) if budget > 0 else 1.0, args.lr, args.warmup)
+
+    def scheduled_lr() -> float:
+        return lr_at(min(1.0, state["seconds"] / budget) if budget > 0 else 1.0, args.lr, args.warmup)
+
+    lr = scheduled_lr()  # what the final row reports when no step runs (a zero budget scores --init)
     while state["seconds"] < budget and time.time() - call_start < stop:
         t0 = time.time()
-        lr = lr_at(state["seconds"] / budget, args.lr, args.warmup)
+        lr = scheduled_lr()
         for g in opt.param_groups:
             g["lr"] = lr
         if batch is None or state["step"] % args.reuse == 0:
