@@ -467,6 +467,34 @@ def test_weights_round_trip(tmp_path, tiny_model):
         torch.testing.assert_close(a, b, msg=k)
 
 
+def test_int8_weights_round_trip(tmp_path, tiny_model):
+    """int8 storage: matrices within half a quantization step per row, the rest fp16, and
+    the file about half the fp16 one's size."""
+    from splatrig.model.weights_io import SCALE_SUFFIX, main, quantize_rows
+
+    w = torch.randn(7, 33) * torch.logspace(-3, 1, 7)[:, None]  # rows of very different scales
+    q, scale = quantize_rows(w)
+    assert q.dtype == torch.int8 and scale.shape == (7,) and q.abs().max() <= 127
+    err = (q.float() * scale.float()[:, None] - w).abs().amax(1)
+    assert (err <= 0.5 * scale.float() * (1 + 1e-3)).all() and (err < 1e-2 * w.abs().amax(1)).all()
+    save_weights(tiny_model, tmp_path / "h.safetensors")
+    main([str(tmp_path / "h.safetensors"), "-o", str(tmp_path / "q.safetensors"), "--int8"])
+    from safetensors import safe_open
+
+    with safe_open(str(tmp_path / "q.safetensors"), framework="pt") as f:
+        stored = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    model, _ = load_weights(tmp_path / "q.safetensors")
+    for k, v in tiny_model.state_dict().items():
+        if v.dim() == 2:
+            assert stored[k].dtype == torch.int8 and k + SCALE_SUFFIX in stored
+            step = float(v.abs().max()) / 127
+            torch.testing.assert_close(model.state_dict()[k], v, atol=0.6 * step, rtol=0)
+        else:
+            assert stored[k].dtype == torch.float16
+    ratio = (tmp_path / "q.safetensors").stat().st_size / (tmp_path / "h.safetensors").stat().st_size
+    assert ratio < 0.65
+
+
 def test_shipped_weights_load_and_rig():
     if not DEFAULT_WEIGHTS.exists():
         pytest.skip(f"no shipped weights at {DEFAULT_WEIGHTS}")

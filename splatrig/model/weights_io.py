@@ -1,15 +1,20 @@
 """Save and load the network's weights as safetensors (no pickle anywhere).
 
-The shipped file (``splatrig/weights/rignet.safetensors``) holds fp16 tensors and, in
-its metadata, the :class:`~splatrig.model.network.NetConfig` as JSON plus free-form
-release notes. The same format also comes split into shards of at most ``max_bytes``
-each (:func:`save_sharded`), so weights fit through small file-transfer limits. (The
+The shipped file (``splatrig/weights/rignet.safetensors``) holds, in its metadata, the
+:class:`~splatrig.model.network.NetConfig` as JSON plus free-form release notes, and
+its tensors either all in fp16 or, with ``int8=True``, every matrix as int8 with one
+fp16 scale per row (symmetric, per output channel: ``w ≈ q * scale[:, None]``, stored as
+``NAME`` and ``NAME`` + :data:`SCALE_SUFFIX`) and the rest in fp16 — half the size, for
+a rounding error of at most half a step per row (measured against fp16 in the model
+card). The same format also comes split into shards of at most ``max_bytes`` each
+(:func:`save_sharded`), so weights fit through small file-transfer limits. (The
 training loop's own resumable checkpoint, with optimizer state, is a torch file in its
 run folder and never shipped.)
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 from pathlib import Path
@@ -21,15 +26,50 @@ from ..errors import SplatrigError
 from .network import NetConfig, RigModel
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "rignet.safetensors"
+#: Key suffix of an int8 matrix's per-row scales.
+SCALE_SUFFIX = ".int8_scale"
+
+
+def quantize_rows(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(R, C) float matrix -> ((R, C) int8, (R,) fp16 scale) with ``w ≈ q * scale[:, None]``.
+
+    The scale is rounded to fp16 before dividing, so dequantizing with the stored scale
+    reproduces exactly the grid the values were rounded to.
+    """
+    scale = (w.abs().amax(1) / 127).clamp_min(1e-8).half()
+    q = torch.round(w.float() / scale.float()[:, None]).clamp(-127, 127).to(torch.int8)
+    return q, scale
+
+
+def dequantize(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Float32 state dict from a loaded one: int8 matrices times their scales, the rest cast."""
+    out = {}
+    for k, v in state.items():
+        if k.endswith(SCALE_SUFFIX):
+            continue
+        scale = state.get(k + SCALE_SUFFIX)
+        out[k] = v.float() * scale.float()[:, None] if scale is not None else v.float()
+    return out
 
 
 def save_weights(
-    model: RigModel, path: str | os.PathLike, dtype: torch.dtype = torch.float16, notes: dict | None = None
+    model: RigModel,
+    path: str | os.PathLike,
+    dtype: torch.dtype = torch.float16,
+    notes: dict | None = None,
+    int8: bool = False,
 ) -> None:
-    """Write the model's parameters (cast to ``dtype``) and config to one safetensors file."""
+    """Write the model's parameters (cast to ``dtype``; with ``int8``, matrices as int8 rows
+    and their scales) and config to one safetensors file."""
     from safetensors.torch import save_file
 
-    tensors = {k: v.detach().to("cpu", dtype).contiguous() for k, v in model.state_dict().items()}
+    tensors = {}
+    for k, v in model.state_dict().items():
+        v = v.detach().to("cpu")
+        if int8 and v.dim() == 2 and v.is_floating_point():
+            tensors[k], tensors[k + SCALE_SUFFIX] = quantize_rows(v)
+        else:
+            tensors[k] = v.to(dtype).contiguous()
     meta = {"format": "splatrig-rignet", "config": model.cfg.to_json(), "notes": json.dumps(notes or {})}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
@@ -87,7 +127,24 @@ def load_weights(
             raise SplatrigError(f"not splatrig network weights (format={meta.get('format')!r})", p)
     try:
         model = RigModel(NetConfig.from_json(meta["config"]))
-        model.load_state_dict({k: v.float() for k, v in state.items()})
+        model.load_state_dict(dequantize(state))
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise SplatrigError(f"weights do not match the network ({e})", paths[0]) from None
     return model.to(device).eval(), json.loads(meta.get("notes", "{}"))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m splatrig.model.weights_io IN... -o OUT [--int8]``: weights (one file or a
+    run's exported shards) repacked into one file, notes kept, e.g. to ship a release."""
+    ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    ap.add_argument("inputs", nargs="+", help="weights file or shards")
+    ap.add_argument("-o", "--out", required=True)
+    ap.add_argument("--int8", action="store_true", help="matrices as int8 rows with fp16 scales")
+    args = ap.parse_args(argv)
+    model, notes = load_weights(args.inputs)
+    save_weights(model, args.out, notes=notes, int8=args.int8)
+    print(f"wrote {args.out} ({os.path.getsize(args.out) / 1e6:.1f} MB)")
+
+
+if __name__ == "__main__":
+    main()
