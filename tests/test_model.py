@@ -472,11 +472,13 @@ def test_int8_weights_round_trip(tmp_path, tiny_model):
     the file about half the fp16 one's size."""
     from splatrig.model.weights_io import SCALE_SUFFIX, main, quantize_rows
 
-    w = torch.randn(7, 33) * torch.logspace(-3, 1, 7)[:, None]  # rows of very different scales
+    w = torch.randn(7, 33) * torch.logspace(-2, 1, 7)[:, None]  # rows of very different scales
     q, scale = quantize_rows(w)
     assert q.dtype == torch.int8 and scale.shape == (7,) and q.abs().max() <= 127
     err = (q.float() * scale.float()[:, None] - w).abs().amax(1)
     assert (err <= 0.5 * scale.float() * (1 + 1e-3)).all() and (err < 1e-2 * w.abs().amax(1)).all()
+    q0, s0 = quantize_rows(torch.zeros(2, 5))  # an all-zero row stays exactly zero
+    assert (q0 == 0).all() and (s0 > 0).all()
     save_weights(tiny_model, tmp_path / "h.safetensors")
     main([str(tmp_path / "h.safetensors"), "-o", str(tmp_path / "q.safetensors"), "--int8"])
     from safetensors import safe_open

@@ -34,9 +34,12 @@ def quantize_rows(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(R, C) float matrix -> ((R, C) int8, (R,) fp16 scale) with ``w ≈ q * scale[:, None]``.
 
     The scale is rounded to fp16 before dividing, so dequantizing with the stored scale
-    reproduces exactly the grid the values were rounded to.
+    reproduces exactly the grid the values were rounded to. It is at least fp16's smallest
+    normal number (6.1e-5), so an all-zero row stays zero rather than 0/0; rows below
+    0.0078 in magnitude get a coarser grid than 1/127 of their largest value (no shipped
+    row is that small: their smallest scale is 3.2e-4).
     """
-    scale = (w.abs().amax(1) / 127).clamp_min(1e-8).half()
+    scale = (w.abs().amax(1) / 127).half().clamp_min(torch.finfo(torch.float16).tiny)
     q = torch.round(w.float() / scale.float()[:, None]).clamp(-127, 127).to(torch.int8)
     return q, scale
 
@@ -141,7 +144,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--int8", action="store_true", help="matrices as int8 rows with fp16 scales")
     args = ap.parse_args(argv)
-    model, notes = load_weights(args.inputs)
+    try:
+        model, notes = load_weights(args.inputs)
+    except SplatrigError as e:
+        raise SystemExit(f"error: {e}") from None
     save_weights(model, args.out, notes=notes, int8=args.int8)
     print(f"wrote {args.out} ({os.path.getsize(args.out) / 1e6:.1f} MB)")
 
