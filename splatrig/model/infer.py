@@ -53,19 +53,20 @@ FLOOR_QUANTILE = 0.002
 QUERY_CHUNK = 32768
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
+#: This weight and ``CONSISTENCY_WEIGHT`` calibrate the score to the shipped network, so they
+#: are chosen again with each release, with or without an up hint, on the factory's tuning
+#: seeds and the real cases (model card, `gpu-7`: with `gpu-6`'s weights, 0.1 (0.2 with the
+#: up) and 0.2, `gpu-7` turned three held-out T/A-pose meshes backwards).
 MIRROR_TOP = 6
-MIRROR_WEIGHT = 0.1
-#: Its weight in a search with an up hint: all candidates then fit about as well (they differ
-#: in yaw only), and the mirror check is what finds the plane of symmetry among them.
-MIRROR_WEIGHT_UPRIGHT = 0.2
+MIRROR_WEIGHT = 0.4
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
 #: favourite is ruled out.
 CRITIC_MARGIN = 1.0
 #: Weight of the pose inconsistency (mean angle, radians; :func:`pose_inconsistency`) in the
-#: score of those candidates. Chosen on the real characters and the factory's tuning seeds
-#: (session 6): it picked the right frame for 20 of 32 real cases against 15 without it
-#: (hinted: 22 against 19), and for as many of 40 factory meshes (28) at a lower mean error.
-CONSISTENCY_WEIGHT = 0.2
+#: score of those candidates. With `gpu-7` it picks the right frame (within 45°) for 28 of
+#: 36 factory tuning shapes with no hint and 28 with the up (0.2: 24 and 26), for 18 of the
+#: 32 real cases with no hint and 25 with +Y (0.2: 16 and 22).
+CONSISTENCY_WEIGHT = 0.1
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
 #: With a forward hint, the coarse frame competes only if it faces this close to the hint
@@ -173,10 +174,9 @@ class Rigger:
         shape itself, so the result turns with the input (equivariance). An ``up`` hint
         (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
         turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
-        facing is searched; the mirror check then weighs ``MIRROR_WEIGHT_UPRIGHT``. A
-        ``forward`` hint (3,) (the unit direction the character faces; only with ``up``)
-        completes the frame, which is then the hinted one; the coarse frame competes where
-        it keeps to the hints (:func:`admissible`).
+        facing is searched. A ``forward`` hint (3,) (the unit direction the character faces;
+        only with ``up``) completes the frame, which is then the hinted one; the coarse frame
+        competes where it keeps to the hints (:func:`admissible`).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
@@ -226,9 +226,8 @@ class Rigger:
         with self.amp:
             mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
         disagree = mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads)
-        weight = MIRROR_WEIGHT if up is None else MIRROR_WEIGHT_UPRIGHT
         inconsistent = pose_inconsistency(bones)[top]
-        best = int(top[(fit[top] + weight * disagree + CONSISTENCY_WEIGHT * inconsistent).argmin()])
+        best = int(top[(fit[top] + MIRROR_WEIGHT * disagree + CONSISTENCY_WEIGHT * inconsistent).argmin()])
         if kept[best] == 0:
             return centre[0], scale[0], m, rough
         return centre[0], scale[0], cands[best], bones.posed_heads[best]
