@@ -28,6 +28,13 @@ from .network import NetConfig, RigModel
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "rignet.safetensors"
 #: Key suffix of an int8 matrix's per-row scales.
 SCALE_SUFFIX = ".int8_scale"
+#: The metadata's ``format`` of every weights file and shard.
+FORMAT = "splatrig-rignet"
+
+
+def _metadata(model: RigModel, notes: dict | None) -> dict[str, str]:
+    """Safetensors metadata of a weights file: format, network config, release notes."""
+    return {"format": FORMAT, "config": model.cfg.to_json(), "notes": json.dumps(notes or {})}
 
 
 def quantize_rows(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -73,7 +80,7 @@ def save_weights(
             tensors[k], tensors[k + SCALE_SUFFIX] = quantize_rows(v)
         else:
             tensors[k] = v.to(dtype).contiguous()
-    meta = {"format": "splatrig-rignet", "config": model.cfg.to_json(), "notes": json.dumps(notes or {})}
+    meta = _metadata(model, notes)
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
 
@@ -98,7 +105,7 @@ def save_sharded(
             size = 0
         shards[-1][k] = v
         size += nbytes
-    meta = {"format": "splatrig-rignet", "config": model.cfg.to_json(), "notes": json.dumps(notes or {})}
+    meta = _metadata(model, notes)
     paths = []
     for i, shard in enumerate(shards):
         p = Path(f"{prefix}.{i}.safetensors")
@@ -126,7 +133,7 @@ def load_weights(
             raise SplatrigError("no such weights file", p) from None
         except (SafetensorError, OSError) as e:
             raise SplatrigError(f"not a readable weights file ({e})", p) from None
-        if meta.get("format") != "splatrig-rignet":
+        if meta.get("format") != FORMAT:
             raise SplatrigError(f"not splatrig network weights (format={meta.get('format')!r})", p)
     try:
         model = RigModel(NetConfig.from_json(meta["config"]))
