@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -589,6 +593,62 @@ def test_zero_budget_run_scores_its_init_weights(tmp_path):
     init = load_weights(shards)[0].state_dict()
     kept = torch.load(tmp_path / "b" / "ckpt.pt", weights_only=False)["model"]
     assert init.keys() == kept.keys() and all(torch.equal(init[k], kept[k]) for k in init)
+
+
+def test_training_runs_under_torchrun_with_two_ranks(tmp_path):
+    """The DDP path end to end: two CPU ranks (gloo) train the TINY network on capsules
+    under ``torchrun``; they agree on when to stop, end with the same parameters (checked
+    by the trainer itself) and count both ranks' samples."""
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]),
+    }
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "splatrig.model.train", *CAPSULE_TRAINING, "--val-every", "3", "--out", str(out),
+           "--config", TINY.to_json(), "--budget-min", "0.01"]  # fmt: skip
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    header, *rows = (out / "curve.csv").read_text().splitlines()
+    last = dict(zip(header.split(","), rows[-1].split(","), strict=True))
+    assert int(last["step"]) > 0 and int(last["samples"]) == int(last["step"]) * 2 * 2
+    assert torch.load(out / "ckpt.pt", weights_only=True)["state"]["step"] == int(last["step"])
+
+
+REPLICAS = """
+import sys, torch, torch.distributed as dist, torch.multiprocessing as mp
+from splatrig.model.train import check_replicas
+
+def worker(rank, folder, drift):
+    dist.init_process_group("gloo", init_method="file://" + folder + "/store", rank=rank, world_size=2)
+    torch.manual_seed(0)
+    layer = torch.nn.Linear(3, 2)
+    if drift and rank == 1:
+        with torch.no_grad():
+            layer.bias[0] += 1e-6
+    try:
+        check_replicas(layer)
+        verdict = "agree"
+    except RuntimeError:
+        verdict = "differ"
+    with open(f"{folder}/rank{rank}", "w") as f:  # not stdout: the two ranks' prints interleave
+        f.write(verdict)
+    dist.destroy_process_group()
+
+if __name__ == "__main__":
+    mp.spawn(worker, args=(sys.argv[1], sys.argv[2] == "1"), nprocs=2)
+"""
+
+
+@pytest.mark.parametrize("drift", [False, True])
+def test_replica_check_tells_drifted_ranks(tmp_path, drift):
+    script = tmp_path / "replicas.py"
+    script.write_text(REPLICAS)
+    cmd = [sys.executable, str(script), str(tmp_path), "1" if drift else "0"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    verdicts = [(tmp_path / f"rank{r}").read_text() for r in (0, 1)]
+    assert verdicts == ["differ" if drift else "agree"] * 2
 
 
 def test_rig_command_takes_an_up_hint(tmp_path, tiny_model, capsules, capsys):

@@ -5,7 +5,9 @@ Run on one GPU::
     python -m splatrig.model.train --asset runs/factory_asset.safetensors --out runs/rig --budget-min 10
 
 or on several with ``torchrun --nproc_per_node=K -m splatrig.model.train ...`` (each
-rank draws its own batches; gradients are averaged by DDP). The learning-rate schedule
+rank draws its own batches; gradients are averaged by DDP; the ranks share one clock for
+the schedule and the stop, and must end with the very same parameters, else it raises;
+without GPUs the ranks run on the CPU over gloo). The learning-rate schedule
 (linear warm-up, cosine decay to 10 %) runs on *training time*, so a run split over
 several calls (``--stop-min``) follows one schedule of ``--budget-min`` minutes; it
 resumes from ``OUT/ckpt.pt`` (full state), or, where that was lost, from the exported
@@ -224,8 +226,8 @@ def main(argv: list[str] | None = None) -> None:
     generator_cls = getattr(importlib.import_module(module), cls)
 
     ddp = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if ddp:
-        dist.init_process_group("nccl")
+    if ddp:  # gloo where there is no GPU, so that the same command runs (and is tested) on CPUs
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     rank = dist.get_rank() if ddp else 0
     world = dist.get_world_size() if ddp else 1
     if torch.cuda.is_available():
@@ -258,7 +260,9 @@ def main(argv: list[str] | None = None) -> None:
         opt.load_state_dict(ck["opt"])
         state = ck["state"]
     if ddp:
-        step_fn = nn.parallel.DistributedDataParallel(step_fn, device_ids=[device.index])
+        step_fn = nn.parallel.DistributedDataParallel(
+            step_fn, device_ids=[device.index] if device.type == "cuda" else None
+        )
     gen = generator_cls(args.asset, device)
     variety = {"hand_share": args.hand_share, **_variety(args.variety)}
     uniform = args.pool - round(args.hand_share * args.pool)
@@ -312,8 +316,19 @@ def main(argv: list[str] | None = None) -> None:
     def scheduled_lr() -> float:
         return lr_at(min(1.0, state["seconds"] / budget) if budget > 0 else 1.0, args.lr, args.warmup)
 
+    def slowest(*seconds: float) -> list[float]:
+        # Every rank must take the same time-based decisions (the learning rate, when to
+        # stop): with its own clock one rank would stop a step early and leave the others
+        # waiting in DDP's all-reduce, and different learning rates would part the replicas.
+        if not ddp:
+            return list(seconds)
+        t = torch.tensor(seconds, dtype=torch.float64, device=device)
+        dist.all_reduce(t, op=dist.ReduceOp.MAX)
+        return t.tolist()
+
     lr = scheduled_lr()  # what the final row reports when no step runs (a zero budget scores --init)
-    while state["seconds"] < budget and time.time() - call_start < stop:
+    call_seconds = 0.0
+    while state["seconds"] < budget and call_seconds < stop:
         t0 = time.time()
         lr = scheduled_lr()
         for g in opt.param_groups:
@@ -340,8 +355,10 @@ def main(argv: list[str] | None = None) -> None:
         rate_n += args.batch * world
         if device.type == "cuda":
             torch.cuda.synchronize()
-        state["seconds"] += time.time() - t0
-        if state["step"] % args.val_every == 0 and rank == 0:
+        step_seconds, call_seconds = slowest(time.time() - t0, time.time() - call_start)
+        state["seconds"] += step_seconds
+        paused = state["step"] % args.val_every == 0
+        if paused and rank == 0:
             rate = rate_n / (time.time() - rate_t)
             mean_loss = torch.stack(losses).mean().item()
             print("terms " + " ".join(f"{k}={v.item():.4f}" for k, v in terms.items()), flush=True)
@@ -350,12 +367,29 @@ def main(argv: list[str] | None = None) -> None:
             rate_t, rate_n = time.time(), 0
         if state["step"] % (args.val_every * 4) == 0:
             checkpoint()
+        if ddp and paused:
+            dist.barrier()  # the others wait for rank 0's scoring here, outside the timed step
     if rank == 0:
         rate = rate_n / max(1e-9, time.time() - rate_t)
         validate(torch.stack(losses).mean().item() if losses else float("nan"), rate, lr)
     checkpoint()
     if ddp:
+        check_replicas(model)
         dist.destroy_process_group()
+
+
+def check_replicas(model: nn.Module) -> None:
+    """Raise RuntimeError unless every DDP rank holds the very same parameters (sum and
+    sum of squares of all of them, compared across ranks in two all-reduces)."""
+    flat = torch.cat([q.detach().double().flatten() for q in model.parameters()])
+    low = torch.stack([flat.sum(), flat.square().sum()])
+    high = low.clone()
+    dist.all_reduce(low, op=dist.ReduceOp.MIN)
+    dist.all_reduce(high, op=dist.ReduceOp.MAX)
+    if not torch.equal(low, high):
+        raise RuntimeError(
+            f"the DDP replicas' parameters differ across ranks ({low.tolist()}, {high.tolist()})"
+        )
 
 
 if __name__ == "__main__":
