@@ -65,7 +65,8 @@ CRITIC_MARGIN = 1.0
 #: Weight of the pose inconsistency (mean angle, radians; :func:`pose_inconsistency`) in the
 #: score of those candidates. With `gpu-7` it picks the right frame (within 45°) for 28 of
 #: 36 factory tuning shapes with no hint and 28 with the up (0.2: 24 and 26), for 18 of the
-#: 32 real cases with no hint and 25 with +Y (0.2: 16 and 22).
+#: 32 real cases with no hint and 25 with +Y (0.2: 16 and 22). Checked again for `gpu-8`
+#: (model card): kept, no other pair gained more than one case (37 and 40 of 48; 16 and 26).
 CONSISTENCY_WEIGHT = 0.1
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
