@@ -601,7 +601,10 @@ def test_training_runs_under_torchrun_with_two_ranks(tmp_path):
     by the trainer itself) and count both ranks' samples."""
     env = {
         **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]),
+        # The capsule generator lives beside this file; no empty entry (it would add the cwd).
+        "PYTHONPATH": os.pathsep.join(
+            filter(None, [str(Path(__file__).parent), os.environ.get("PYTHONPATH")])
+        ),
     }
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
