@@ -219,6 +219,29 @@ def test_frame_search_follows_the_critic(capsules):
     torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-6, rtol=0)
 
 
+def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsules):
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][1]
+    shape = ShapeInput(pts.numpy(), None, pts.numpy(), None)
+    up, forward = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    for hints in ({}, {"up": up}, {"up": up, "forward": forward}):
+        centre, scale, m, heads = rigger.frame(pts, **{k: torch.tensor(v).float() for k, v in hints.items()})
+        cands = rigger.candidates(shape, **hints)
+        # The 24 axis turns, 12 yaws or the hinted frame, and the coarse frame where it keeps to the hints.
+        assert len(cands.frames) == {0: 24, 1: 12, 2: 1}[len(hints)] + int(cands.coarse.any())
+        best = cands.best()
+        torch.testing.assert_close(cands.frames[best], m)
+        if not cands.coarse[best]:  # the coarse frame keeps the coarse stage's rough heads
+            torch.testing.assert_close(cands.heads[best], heads)
+        torch.testing.assert_close(cands.centre, centre)
+        # The MIRROR_TOP best fits, best first; with no tie-breakers the best fit wins.
+        assert (cands.fit[cands.top].diff() >= 0).all()
+        assert int(cands.top[cands.score(0.0, 0.0).argmin()]) == int(cands.fit.argmin())
+        # Candidate heads in the input frame, taken back through each frame, are the heads.
+        back = ((cands.heads_in_input() - centre) / scale) @ cands.frames.transpose(1, 2)
+        torch.testing.assert_close(back, cands.heads, atol=1e-4, rtol=0)
+
+
 def test_upright_frames_keep_the_up_axis_and_step_the_yaw():
     pca = G.random_rotation(1, torch.Generator().manual_seed(3))[0].double()
     up = torch.tensor([0.3, -1.0, 0.4], dtype=torch.float64)

@@ -133,6 +133,45 @@ class Prediction:
     rest_queries: np.ndarray  # (Q, 3) the query points moved to the rest pose (LBS)
 
 
+@dataclass
+class FrameCandidates:
+    """The frame search's candidates for one shape (:meth:`Rigger.candidates`) and what
+    scores them; :meth:`score` with the shipped weights is what :meth:`Rigger.frame` picks by.
+
+    ``centre`` (3,), ``scale`` (): the input's normalisation (input units); ``frames``
+    (K, 3, 3): normalised input -> candidate working frame; ``coarse`` (K,) bool:
+    the coarse stage's own frame; ``heads`` (K, 52, 3): the fine stage's posed bone heads in
+    each frame (normalised units); ``fit`` (K,): mean distance from a point to its nearest
+    predicted bone segment (inf where the critic vetoes); ``top`` (T,): the T = MIRROR_TOP
+    best fits; ``disagree``, ``inconsistent`` (T,): their mirror disagreement and pose
+    inconsistency (radians).
+    """
+
+    centre: torch.Tensor
+    scale: torch.Tensor
+    frames: torch.Tensor
+    coarse: torch.Tensor
+    heads: torch.Tensor
+    fit: torch.Tensor
+    top: torch.Tensor
+    disagree: torch.Tensor
+    inconsistent: torch.Tensor
+
+    def score(
+        self, mirror_weight: float = MIRROR_WEIGHT, consistency_weight: float = CONSISTENCY_WEIGHT
+    ) -> torch.Tensor:
+        """(T,) the score of the ``top`` candidates (lower is better)."""
+        return self.fit[self.top] + mirror_weight * self.disagree + consistency_weight * self.inconsistent
+
+    def heads_in_input(self) -> torch.Tensor:
+        """(K, 52, 3) each candidate's posed bone heads in the input's frame and units."""
+        return (self.heads @ self.frames) * self.scale + self.centre
+
+    def best(self) -> int:
+        """Index (into K) of the candidate that the shipped weights pick."""
+        return int(self.top[self.score().argmin()])
+
+
 def _tensor(a: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
     return None if a is None else torch.as_tensor(np.ascontiguousarray(a, dtype=np.float32), device=device)
 
@@ -184,6 +223,54 @@ class Rigger:
         """
         if forward is not None and up is None:
             raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
+        centre, scale, m, rough, pca, sample = self._coarse(points, seed)
+        if not search:
+            return centre, scale, m, rough
+        cands = self._candidates(sample, centre, scale, m, pca, up, forward)
+        best = cands.best()
+        if cands.coarse[best]:
+            return centre, scale, m, rough
+        return centre, scale, cands.frames[best], cands.heads[best]
+
+    @torch.no_grad()
+    def candidates(
+        self,
+        shape: ShapeInput,
+        seed: int = 0,
+        up: np.ndarray | None = None,
+        forward: np.ndarray | None = None,
+    ) -> FrameCandidates:
+        """The frame search that :meth:`rig_points` runs on ``shape`` (same ``seed`` and
+        hints): every candidate, the fine stage's skeleton in each and the terms that score
+        them; for studying and calibrating the search (``benchmarks/frame_search.py``)."""
+        pts, _, up_t, fw_t = self._prepare(shape, seed, up, forward)
+        if fw_t is not None and up_t is None:
+            raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
+        centre, scale, m, _, pca, sample = self._coarse(pts, seed)
+        return self._candidates(sample, centre, scale, m, pca, up_t, fw_t)
+
+    def _prepare(
+        self, shape: ShapeInput, seed: int, up: np.ndarray | None, forward: np.ndarray | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+        """The shape's points and normals on the device (at most ``MAX_SHAPE_POINTS``, a seeded
+        subset) and the hints as unit tensors."""
+        dev = self.device
+        pts = _tensor(shape.points, dev)
+        nrm = _tensor(shape.normals, dev)
+        if pts.shape[0] > MAX_SHAPE_POINTS:
+            keep = torch.randperm(pts.shape[0], generator=torch.Generator().manual_seed(seed))[
+                :MAX_SHAPE_POINTS
+            ]
+            pts, nrm = pts[keep.to(dev)], None if nrm is None else nrm[keep.to(dev)]
+        up_t, fw_t = (
+            None if v is None else torch.nn.functional.normalize(_tensor(v, dev), dim=0)
+            for v in (up, forward)
+        )
+        return pts, nrm, up_t, fw_t
+
+    def _coarse(self, points: torch.Tensor, seed: int) -> tuple[torch.Tensor, ...]:
+        """Centre (3,), scale (), coarse frame (3, 3), rough heads (52, 3) in it, PCA frame
+        (3, 3) and the fine stage's (n, 3) point sample (input units) of (S, 3) points."""
         gen = torch.Generator(device="cpu").manual_seed(seed)
         centre, scale = centre_and_scale(points[None])
         order = torch.randperm(points.shape[0], generator=gen).to(points.device)
@@ -194,19 +281,30 @@ class Rigger:
             heads_p, rot = self.model.coarse(norm @ pca)
         m = rot[0] @ pca[0].transpose(0, 1)
         rough = heads_p[0] @ rot[0].transpose(0, 1)
-        if not search:
-            return centre[0], scale[0], m, rough
+        return centre[0], scale[0], m, rough, pca[0], points[order[: self.model.cfg.fine.num_points]]
+
+    def _candidates(
+        self,
+        sample: torch.Tensor,
+        centre: torch.Tensor,
+        scale: torch.Tensor,
+        coarse: torch.Tensor,
+        pca: torch.Tensor,
+        up: torch.Tensor | None,
+        forward: torch.Tensor | None,
+    ) -> FrameCandidates:
+        """The candidates of :meth:`candidates` from the coarse stage's outputs (see :meth:`_coarse`)."""
         if up is None:
-            turns = AXIS_TURNS.to(m) @ pca[0].transpose(0, 1)
+            turns = AXIS_TURNS.to(coarse) @ pca.transpose(0, 1)
         elif forward is None:  # yaws from the shape's thinnest axis (its middle one where that is up)
-            turns = upright_frames(up, pca[0][:, [2, 1]].T)
+            turns = upright_frames(up, pca[:, [2, 1]].T)
         else:  # the hinted frame (the thinnest and middle axes only guard a forward along up)
-            turns = upright_frames(up, torch.cat([forward[None].to(m), pca[0][:, [2, 1]].T]), num_yaws=1)
-        cands = torch.cat([m[None], turns])  # (25, 3, 3); (13, 3, 3) with an up hint; (2, 3, 3) with both
-        kept = torch.nonzero(admissible(cands, up, forward))[:, 0]  # the turns always keep to them
-        cands = cands[kept]
-        sample = (points[order[: self.model.cfg.fine.num_points]] - centre) / scale
-        x = sample[None] @ cands.transpose(1, 2)  # (K, n, 3)
+            turns = upright_frames(up, torch.cat([forward[None].to(coarse), pca[:, [2, 1]].T]), num_yaws=1)
+        # (25, 3, 3); (13, 3, 3) with an up hint; (2, 3, 3) with both
+        frames = torch.cat([coarse[None], turns])
+        kept = torch.nonzero(admissible(frames, up, forward))[:, 0]  # the turns always keep to them
+        frames = frames[kept]
+        x = ((sample - centre) / scale)[None] @ frames.transpose(1, 2)  # (K, n, 3)
         with self.amp:
             lat, _, out = self.model.fine(x, None)
             critic = None if self.model.critic is None else self.model.critic(lat).float()
@@ -226,12 +324,17 @@ class Rigger:
         top = fit.argsort()[:MIRROR_TOP]
         with self.amp:
             mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
-        disagree = mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads)
-        inconsistent = pose_inconsistency(bones)[top]
-        best = int(top[(fit[top] + MIRROR_WEIGHT * disagree + CONSISTENCY_WEIGHT * inconsistent).argmin()])
-        if kept[best] == 0:
-            return centre[0], scale[0], m, rough
-        return centre[0], scale[0], cands[best], bones.posed_heads[best]
+        return FrameCandidates(
+            centre=centre,
+            scale=scale,
+            frames=frames,
+            coarse=kept == 0,
+            heads=bones.posed_heads,
+            fit=fit,
+            top=top,
+            disagree=mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads),
+            inconsistent=pose_inconsistency(bones)[top],
+        )
 
     @torch.no_grad()
     def fine(
@@ -319,17 +422,7 @@ class Rigger:
         """Rig one shape; deterministic for a given ``seed``. ``search``, ``up`` (3,),
         ``forward`` (3,): see :meth:`frame`; ``mirror``: see :meth:`bones`."""
         dev = self.device
-        pts = _tensor(shape.points, dev)
-        nrm = _tensor(shape.normals, dev)
-        if pts.shape[0] > MAX_SHAPE_POINTS:
-            keep = torch.randperm(pts.shape[0], generator=torch.Generator().manual_seed(seed))[
-                :MAX_SHAPE_POINTS
-            ]
-            pts, nrm = pts[keep.to(dev)], None if nrm is None else nrm[keep.to(dev)]
-        up_t, fw_t = (
-            None if v is None else torch.nn.functional.normalize(_tensor(v, dev), dim=0)
-            for v in (up, forward)
-        )
+        pts, nrm, up_t, fw_t = self._prepare(shape, seed, up, forward)
         centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t)
 
         def to_w(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
