@@ -56,7 +56,7 @@ def score(pred, sample: dict[str, torch.Tensor]) -> dict[str, float]:
     }
 
 
-def _splat_shape(s: dict[str, torch.Tensor]) -> ShapeInput:
+def splat_shape(s: dict[str, torch.Tensor]) -> ShapeInput:
     """The shape a splat file of this (splatified, B = 1) sample would give the pipeline."""
     from ..gaussians import Gaussians
     from .inputs import shape_from_gaussians
@@ -93,7 +93,7 @@ def evaluate(
     for i in range(n):
         if splats:
             s = sample_splats(generator, 1, num_points, seed=seed + i, **variety)
-            shape = _splat_shape(s)
+            shape = splat_shape(s)
         else:
             s = generator.sample(1, num_points, seed=seed + i, **variety)
             pts = s["points"][0].cpu().numpy()

@@ -1,0 +1,121 @@
+"""How often the frame search picks a right frame, and with which score weights.
+
+The search's weights (``infer.MIRROR_WEIGHT``, ``infer.CONSISTENCY_WEIGHT``) calibrate its
+score to one network, so they are chosen again with each release. This scores every case
+once (:meth:`~splatrig.model.infer.Rigger.candidates`: the ``MIRROR_TOP`` best fits and
+their terms) and then counts, for a grid of weights, the cases whose pick is right: its
+skeleton within ``--tolerance`` (default 10 %) of the character's height of the truth (mean
+over the bone heads). Cases: held-out factory meshes and splat sets (seeds apart from
+``splatrig.model.evaluate``'s) and the real characters' bind, posed and splat cases, each
+with no hint and with the true up (+Y for the real ones)::
+
+    python benchmarks/frame_search.py --asset runs/factory_asset.safetensors [--weights FILE]
+
+``--meshes N``, ``--splats N`` (default 40 and 20), ``--characters DIR`` (default
+``../shared/data/characters``; ``--no-real`` to skip them). Prints one row per pair of
+weights; the shipped pair is marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from splatrig.model import infer
+from splatrig.model.evaluate import HELD_OUT_SEED, splat_shape
+from splatrig.model.infer import FrameCandidates, Rigger, ShapeInput
+
+ROOT = Path(__file__).resolve().parent
+#: First seeds of the factory cases: past the release sets' ``HELD_OUT_SEED + i``.
+MESH_SEED, SPLAT_SEED = HELD_OUT_SEED + 1000, HELD_OUT_SEED + 2000
+MIRROR_GRID = (0.0, 0.2, 0.4, 0.6, 0.8)
+CONSISTENCY_GRID = (0.0, 0.1, 0.2, 0.3)
+
+
+def candidate_errors(
+    cands: FrameCandidates, heads: np.ndarray, present: np.ndarray, height: float
+) -> np.ndarray:
+    """(T,) each top candidate's mean bone-head distance to the true (52, 3) ``heads`` over the
+    ``present`` bones, as a share of ``height``."""
+    pred = cands.heads_in_input()[cands.top].double().cpu().numpy()
+    return np.linalg.norm(pred[:, present] - heads[present], axis=-1).mean(-1) / height
+
+
+def factory_cases(asset: str, meshes: int, splats: int):
+    """(name, shape, true up, heads, present, height) of the held-out factory characters."""
+    from splatrig.factory.generator import TorchGenerator
+    from splatrig.factory.splats import sample_splats
+
+    gen = TorchGenerator(asset, "cpu")
+    for kind, first, count in (("mesh", MESH_SEED, meshes), ("splats", SPLAT_SEED, splats)):
+        for i in range(count):
+            if kind == "splats":
+                s = sample_splats(gen, 1, 8192, seed=first + i)
+                shape = splat_shape(s)
+            else:
+                s = gen.sample(1, 8192, seed=first + i)
+                pts, nrm = s["points"][0].numpy(), s["normals"][0].numpy()
+                shape = ShapeInput(pts, nrm, pts, nrm)
+            up = s["canonical_from_input"][0, 1, :3].double().numpy()
+            height = float(s["height"][0] * s["input_scale"][0])
+            heads = s["heads"][0].double().numpy()
+            yield f"factory {kind}", shape, up / np.linalg.norm(up), heads, np.ones(52, bool), height
+
+
+def real_cases(folder: str):
+    """The same for the real characters' cases (glTF/VRM: +Y up)."""
+    from splatrig.evaluation.harness import character_cases, find_characters
+    from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh
+
+    for path in find_characters(folder):
+        for case in character_cases(path, 2, 1, splats=True)[0]:
+            shape = (
+                shape_from_gaussians(case.gaussians)
+                if case.gaussians is not None
+                else shape_from_mesh(case.points, case.faces)
+            )
+            yield "real", shape, np.array([0.0, 1.0, 0.0]), case.heads, case.present, case.height
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--asset", default="runs/factory_asset.safetensors")
+    ap.add_argument("--weights", default=None, help="network weights (default: the shipped ones)")
+    ap.add_argument("--meshes", type=int, default=40)
+    ap.add_argument("--splats", type=int, default=20)
+    ap.add_argument("--characters", default=str(ROOT.parent.parent / "shared" / "data" / "characters"))
+    ap.add_argument("--no-real", action="store_true")
+    ap.add_argument("--tolerance", type=float, default=0.10, help="share of height")
+    args = ap.parse_args()
+
+    rigger = Rigger(args.weights)
+    cases = list(factory_cases(args.asset, args.meshes, args.splats))
+    if not args.no_real:
+        cases += list(real_cases(args.characters))
+    start = time.perf_counter()
+    groups, scored = [], []  # per decision: its group, and (candidates, errors of the top ones)
+    for group, shape, up, heads, present, height in cases:
+        for hint in (None, up):
+            cands = rigger.candidates(shape, up=hint)
+            groups.append(f"{group}, {'true up' if hint is not None else 'no hint'}")
+            scored.append((cands, candidate_errors(cands, heads, present, height)))
+    names = sorted(set(groups), key=groups.index)
+    print(f"{len(groups)} decisions scored in {time.perf_counter() - start:.0f} s")
+    reachable = [bool((e < args.tolerance).any()) for _, e in scored]
+    oracle = [sum(r for g, r in zip(groups, reachable, strict=True) if g == n) for n in names]
+    print("| mirror | consistency | " + " | ".join(f"{n} (of {groups.count(n)})" for n in names) + " |")
+    print("|---|---|" + "---|" * len(names))
+    print("| a right one among the top | | " + " | ".join(map(str, oracle)) + " |")
+    for a in MIRROR_GRID:
+        for b in CONSISTENCY_GRID:
+            right = [float(e[int(c.score(a, b).argmin())]) < args.tolerance for c, e in scored]
+            counts = [sum(r for g, r in zip(groups, right, strict=True) if g == n) for n in names]
+            shipped = " (shipped)" if (a, b) == (infer.MIRROR_WEIGHT, infer.CONSISTENCY_WEIGHT) else ""
+            print(f"| {a:.1f}{shipped} | {b:.1f} | " + " | ".join(map(str, counts)) + " |")
+
+
+if __name__ == "__main__":
+    main()
