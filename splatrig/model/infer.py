@@ -55,8 +55,9 @@ QUERY_CHUNK = 32768
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
 #: This weight and ``CONSISTENCY_WEIGHT`` calibrate the score to the shipped network, so they
 #: are chosen again with each release, with or without an up hint, on the factory's tuning
-#: seeds and the real cases (model card, `gpu-7`: with `gpu-6`'s weights, 0.1 (0.2 with the
-#: up) and 0.2, `gpu-7` turned three held-out T/A-pose meshes backwards).
+#: seeds and the real cases (``benchmarks/frame_search.py``; model card, `gpu-7`: with
+#: `gpu-6`'s weights, 0.1 (0.2 with the up) and 0.2, `gpu-7` turned three held-out T/A-pose
+#: meshes backwards).
 MIRROR_TOP = 6
 MIRROR_WEIGHT = 0.4
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
