@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from splatrig.model import infer
-from splatrig.model.evaluate import HELD_OUT_SEED, splat_shape
-from splatrig.model.infer import FrameCandidates, Rigger, ShapeInput
+from splatrig.model.evaluate import HELD_OUT_SEED, held_out_shape
+from splatrig.model.infer import FrameCandidates, Rigger
 
 ROOT = Path(__file__).resolve().parent
 #: First seeds of the factory cases: past the release sets' ``HELD_OUT_SEED + i``.
@@ -47,22 +47,14 @@ def candidate_errors(
 def factory_cases(asset: str, meshes: int, splats: int):
     """(name, shape, true up, heads, present, height) of the held-out factory characters."""
     from splatrig.factory.generator import TorchGenerator
-    from splatrig.factory.splats import sample_splats
 
     gen = TorchGenerator(asset, "cpu")
     for kind, first, count in (("mesh", MESH_SEED, meshes), ("splats", SPLAT_SEED, splats)):
         for i in range(count):
-            if kind == "splats":
-                s = sample_splats(gen, 1, 8192, seed=first + i)
-                shape = splat_shape(s)
-            else:
-                s = gen.sample(1, 8192, seed=first + i)
-                pts, nrm = s["points"][0].numpy(), s["normals"][0].numpy()
-                shape = ShapeInput(pts, nrm, pts, nrm)
-            up = s["canonical_from_input"][0, 1, :3].double().numpy()
+            s, shape, up = held_out_shape(gen, first + i, splats=kind == "splats")
             height = float(s["height"][0] * s["input_scale"][0])
             heads = s["heads"][0].double().numpy()
-            yield f"factory {kind}", shape, up / np.linalg.norm(up), heads, np.ones(52, bool), height
+            yield f"factory {kind}", shape, up, heads, np.ones(52, bool), height
 
 
 def real_cases(folder: str):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import time
 
 import numpy as np
@@ -56,7 +57,7 @@ def score(pred, sample: dict[str, torch.Tensor]) -> dict[str, float]:
     }
 
 
-def splat_shape(s: dict[str, torch.Tensor]) -> ShapeInput:
+def _splat_shape(s: dict[str, torch.Tensor]) -> ShapeInput:
     """The shape a splat file of this (splatified, B = 1) sample would give the pipeline."""
     from ..gaussians import Gaussians
     from .inputs import shape_from_gaussians
@@ -68,6 +69,24 @@ def splat_shape(s: dict[str, torch.Tensor]) -> ShapeInput:
         opacity_logits=s["opacity_logits"][0].cpu().numpy(),
     )
     return shape_from_gaussians(g)
+
+
+def held_out_shape(
+    generator, seed: int, num_points: int = 8192, splats: bool = False, **variety
+) -> tuple[dict[str, torch.Tensor], ShapeInput, np.ndarray]:
+    """One factory character (B = 1) of ``seed``: the sample, the shape the pipeline sees (a
+    mesh's points and normals, or, with ``splats``, the capture-like splats as a splat file
+    would give them) and its true up (3,), unit, in the input's frame."""
+    if splats:
+        s = sample_splats(generator, 1, num_points, seed=seed, **variety)
+        shape = _splat_shape(s)
+    else:
+        s = generator.sample(1, num_points, seed=seed, **variety)
+        pts, nrm = s["points"][0].cpu().numpy(), s["normals"][0].cpu().numpy()
+        shape = ShapeInput(pts, nrm, pts, nrm)
+    # Row 1 of the input -> canonical similarity: the input direction that becomes +Y.
+    up_row = s["canonical_from_input"][0, 1, :3].double().cpu().numpy()
+    return s, shape, up_row / np.linalg.norm(up_row)
 
 
 def evaluate(
@@ -91,23 +110,15 @@ def evaluate(
     posed character may face away from its canonical frame's +Z)."""
     rows = []
     for i in range(n):
-        if splats:
-            s = sample_splats(generator, 1, num_points, seed=seed + i, **variety)
-            shape = splat_shape(s)
-        else:
-            s = generator.sample(1, num_points, seed=seed + i, **variety)
-            pts = s["points"][0].cpu().numpy()
-            nrm = s["normals"][0].cpu().numpy()
-            if splat_normals:
-                flip = np.random.default_rng(i).choice([-1.0, 1.0], size=(len(nrm), 1)).astype(np.float32)
-                nrm = nrm * flip
-            shape = ShapeInput(pts, nrm, pts, nrm, oriented=not splat_normals)
+        s, shape, true_up_dir = held_out_shape(generator, seed + i, num_points, splats, **variety)
+        if splat_normals and not splats:
+            nrm = shape.normals
+            nrm = nrm * np.random.default_rng(i).choice([-1.0, 1.0], size=(len(nrm), 1)).astype(np.float32)
+            shape = dataclasses.replace(shape, normals=nrm, query_normals=nrm, oriented=False)
         if rigger.device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        # Row 1 of the input -> canonical similarity: the input direction that becomes +Y.
-        up_row = s["canonical_from_input"][0, 1, :3].double().cpu().numpy()
-        up = up_row / np.linalg.norm(up_row) if true_up or true_forward else None
+        up = true_up_dir if true_up or true_forward else None
         forward = facing(s["heads"][0].double().cpu().numpy(), up) if true_forward else None
         pred = rigger.rig_points(shape, search=search, up=up, forward=forward)
         seconds = time.perf_counter() - t0
