@@ -173,6 +173,12 @@ class FrameCandidates:
         return int(self.top[self.score().argmin()])
 
 
+def _require_up(up: object | None, forward: object | None) -> None:
+    """The frame search's hints: a forward hint completes an up hint, it cannot stand alone."""
+    if forward is not None and up is None:
+        raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
+
+
 def _tensor(a: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
     return None if a is None else torch.as_tensor(np.ascontiguousarray(a, dtype=np.float32), device=device)
 
@@ -222,8 +228,7 @@ class Rigger:
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
         """
-        if forward is not None and up is None:
-            raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
+        _require_up(up, forward)
         centre, scale, m, rough, pca, sample = self._coarse(points, seed)
         if not search:
             return centre, scale, m, rough
@@ -244,9 +249,8 @@ class Rigger:
         """The frame search that :meth:`rig_points` runs on ``shape`` (same ``seed`` and
         hints): every candidate, the fine stage's skeleton in each and the terms that score
         them; for studying and calibrating the search (``benchmarks/frame_search.py``)."""
+        _require_up(up, forward)
         pts, _, up_t, fw_t = self._prepare(shape, seed, up, forward)
-        if fw_t is not None and up_t is None:
-            raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
         centre, scale, m, _, pca, sample = self._coarse(pts, seed)
         return self._candidates(sample, centre, scale, m, pca, up_t, fw_t)
 
