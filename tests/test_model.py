@@ -128,6 +128,29 @@ def test_pca_flip_keeps_the_coarse_targets_consistent(capsules):
     torch.testing.assert_close(angle, torch.full_like(angle, 180.0), atol=1e-2, rtol=0)
 
 
+def test_facing_flip_shows_the_character_from_behind_with_consistent_targets(capsules):
+    """Turned back to front, the fine stage's points and skeleton are the 180° yaw of the
+    plain ones, the hips pose-to-rest turns them back (180° from the plain one), and the
+    targets still move the posed points onto the very same rest points."""
+    # (a share that draws the coin but never flips: the same random stream, the same points)
+    plain = make_targets(
+        capsules, 256, 1024, aug=Augment(facing_flip=1e-12), generator=torch.Generator().manual_seed(3)
+    )
+    back = make_targets(
+        capsules, 256, 1024, aug=Augment(facing_flip=1.0), generator=torch.Generator().manual_seed(3)
+    )
+    flip = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))
+    torch.testing.assert_close(back.points, plain.points @ flip, atol=1e-5, rtol=0)
+    torch.testing.assert_close(back.bones[..., :6], plain.bones[..., :6] @ torch.block_diag(flip, flip))
+    torch.testing.assert_close(back.bones[..., 6:12], plain.bones[..., 6:12])
+    angle = torch.rad2deg(G.rotation_angle(plain.rotations[:, 0].transpose(1, 2) @ back.rotations[:, 0]))
+    torch.testing.assert_close(angle, torch.full_like(angle, 180.0), atol=1e-2, rtol=0)
+    rest = pose_to_rest_points(
+        back.points, back.weights, back.rotations, back.bones[..., 0:3], back.bones[..., 6:9]
+    )
+    torch.testing.assert_close(rest, plain.rest_points, atol=1e-4, rtol=0)
+
+
 @pytest.mark.parametrize("part", ["all", "coarse", "weights", "critic"])
 def test_train_step_updates_only_its_part(part, capsules):
     torch.manual_seed(0)

@@ -4,8 +4,8 @@ The factory (:mod:`splatrig.factory.generator`) gives, per sample, posed points 
 random input frame and the ground truth; here each sample is centred and scaled
 (:func:`geometry.centre_and_scale`), turned into the PCA frame for the coarse stage and
 into the working frame ``W`` (the rotation of the ground-truth hips pose-to-rest,
-optionally perturbed so the fine stage learns to correct the coarse stage) for the
-fine stage, and the hand-focused fine sample is drawn.
+optionally perturbed, or turned back to front, so the fine stage learns to correct the
+coarse stage) for the fine stage, and the hand-focused fine sample is drawn.
 """
 
 from __future__ import annotations
@@ -39,7 +39,11 @@ class Augment:
     normal_flip: float = 0.0  # share of normals flipped
     normal_drop: float = 0.0  # share of samples with all normals removed (zero)
     pca_flip: float = 0.0  # share of samples whose PCA frame is turned 180° about a random axis
+    facing_flip: float = 0.0  # share of samples whose W is turned 180° about its up axis (back to front)
 
+
+#: W turned 180° about its up axis (y): the character seen from behind.
+BACK_TO_FRONT = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))
 
 #: The proper sign changes of a frame's axes: identity and the 180° turns about each axis.
 _PROPER_SIGNS = torch.tensor([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
@@ -140,6 +144,12 @@ def make_targets(
         noise = small_rotation(b, aug.frame_noise, device=dev, generator=generator)
     else:
         noise = torch.eye(3, device=dev).expand(b, 3, 3)
+    if aug.facing_flip > 0:
+        # The fine stage then has to see which way the character faces: its targets stay the
+        # true skeleton, so the hips pose-to-rest says "turn around", which the inference's
+        # hips refinement applies to a backwards frame (infer.Rigger.rig_points).
+        back = torch.rand(b, device=dev, generator=generator) < aug.facing_flip
+        noise = torch.where(back[:, None, None], BACK_TO_FRONT.to(dev) @ noise, noise)
     w = noise @ hips
     # Rest frame in normalised units: the hips pose-to-rest applied to the centroid is the origin.
     rest_origin = (lin[:, 0] @ centre[:, :, None])[..., 0] + p2r[:, 0, :3, 3]

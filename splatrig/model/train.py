@@ -35,11 +35,18 @@ import torch.distributed as dist
 from torch import nn
 
 from ..factory.splats import sample_splats
-from .geometry import AXIS_TURNS, random_rotation, rotation_angle, small_rotation, yaw_rotation
+from .geometry import (
+    AXIS_TURNS,
+    random_rotation,
+    rotation_angle,
+    rotation_from_6d,
+    small_rotation,
+    yaw_rotation,
+)
 from .losses import coarse_loss, fine_loss, metrics
-from .network import POSED_HEAD, POSED_TAIL, FrameCritic, NetConfig, RigModel
+from .network import POSED_HEAD, POSED_TAIL, ROT6D, FrameCritic, NetConfig, RigModel
 from .postprocess import densify, postprocess
-from .targets import TRAIN_AUGMENT, Targets, make_targets
+from .targets import BACK_TO_FRONT, TRAIN_AUGMENT, Targets, make_targets
 from .weights_io import load_weights, save_sharded
 
 VAL_SEED = 10**9
@@ -149,6 +156,12 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
         m = metrics(frame.float(), out.float(), w, t)
+    # Shown from behind (W turned back to front), does the hips pose-to-rest say so? Right
+    # where the predicted rotation lies within 90° of the true one, BACK_TO_FRONT included.
+    flip = BACK_TO_FRONT.to(t.points)
+    hips = model.fine(t.points @ flip, t.normals @ flip, levels=1)[2][:, 0, ROT6D].float()
+    off = rotation_from_6d(hips).transpose(1, 2) @ t.rotations[:, 0] @ flip
+    m["back_to_front_acc"] = (rotation_angle(off) < math.pi / 2).float()
     if model.critic is not None:
         # Share of samples whose true frame outscores the three hard wrong ones.
         x = t.coarse_points_w
@@ -206,6 +219,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--export", default=None, help="write fp16 weight shards PREFIX.i.safetensors at every checkpoint"
     )
     p.add_argument("--variety", default="", help="factory keyword arguments, k=v,k=v (floats)")
+    p.add_argument(
+        "--facing-flip",
+        type=float,
+        default=TRAIN_AUGMENT.facing_flip,
+        help="share of samples the fine stage sees back to front (Augment.facing_flip)",
+    )
     p.add_argument(
         "--part",
         choices=TrainStep.PARTS,
@@ -267,6 +286,7 @@ def main(argv: list[str] | None = None) -> None:
     variety = {"hand_share": args.hand_share, **_variety(args.variety)}
     uniform = args.pool - round(args.hand_share * args.pool)
     amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda")
+    augment = dataclasses.replace(TRAIN_AUGMENT, facing_flip=args.facing_flip)
     nf = cfg.fine.num_points
     # The critic reads the fine encoder on uniform points, which it takes from the coarse sample.
     nc = nf if args.part == "critic" else cfg.coarse.num_points
@@ -280,7 +300,7 @@ def main(argv: list[str] | None = None) -> None:
     val_set = [val_batch(i) for i in range(args.val_batches)] if rank == 0 else []
     curve = out_dir / "curve.csv"
     fields = ["step", "samples", "minutes", "lr", "loss", "joint_pct", "rest_joint_pct", "weight_err",
-              "pose_to_rest_pct", "frame_deg", "samples_per_s"]  # fmt: skip
+              "pose_to_rest_pct", "frame_deg", "back_to_front_acc", "samples_per_s"]  # fmt: skip
     if cfg.critic:
         fields[-1:-1] = ["critic_acc", "critic_facing_acc"]
 
@@ -341,7 +361,7 @@ def main(argv: list[str] | None = None) -> None:
             else:
                 batch = gen.sample(args.batch, args.pool, seed=seed, **variety)
                 batch_uniform = uniform
-        t = make_targets(batch, nc, nf, TRAIN_AUGMENT, num_uniform=batch_uniform)
+        t = make_targets(batch, nc, nf, augment, num_uniform=batch_uniform)
         with amp:
             terms = step_fn(t)
         loss = sum(terms.values())
