@@ -1,7 +1,7 @@
 """How often the frame search picks a right frame, and with which score weights.
 
-The search's weights (``infer.MIRROR_WEIGHT``, ``infer.CONSISTENCY_WEIGHT``) calibrate its
-score to one network, so they are chosen again with each release. This scores every case
+The search's weights (``infer.MIRROR_WEIGHT``, ``CONSISTENCY_WEIGHT``, ``COARSE_WEIGHT``)
+calibrate its score to one network, so they are chosen again with each release. This scores every case
 once (:meth:`~splatrig.model.infer.Rigger.candidates`: the ``MIRROR_TOP`` best fits and
 their terms) and then counts, for a grid of weights, the cases whose pick is right: its
 skeleton within ``--tolerance`` (default 10 %) of the character's height of the truth (mean
@@ -12,13 +12,14 @@ with no hint and with the true up (+Y for the real ones)::
     python benchmarks/frame_search.py --asset runs/factory_asset.safetensors [--weights FILE]
 
 ``--meshes N``, ``--splats N`` (default 40 and 20), ``--characters DIR`` (default
-``../shared/data/characters``; ``--no-real`` to skip them). Prints one row per pair of
-weights; the shipped pair is marked.
+``../shared/data/characters``; ``--no-real`` to skip them). Prints one row per triple of
+weights; the shipped one is marked.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 from pathlib import Path
 
@@ -31,8 +32,9 @@ from splatrig.model.infer import FrameCandidates, Rigger
 ROOT = Path(__file__).resolve().parent
 #: First seeds of the factory cases: past the release sets' ``HELD_OUT_SEED + i``.
 MESH_SEED, SPLAT_SEED = HELD_OUT_SEED + 1000, HELD_OUT_SEED + 2000
-MIRROR_GRID = (0.0, 0.2, 0.4, 0.6, 0.8)
-CONSISTENCY_GRID = (0.0, 0.1, 0.2, 0.3)
+MIRROR_GRID = (0.0, 0.2, 0.4, 0.6)
+CONSISTENCY_GRID = (0.0, 0.1, 0.2)
+COARSE_GRID = (0.0, 0.01, 0.02, 0.03, 0.05)
 
 
 def candidate_errors(
@@ -98,15 +100,17 @@ def main() -> None:
     print(f"{len(groups)} decisions scored in {time.perf_counter() - start:.0f} s")
     reachable = [bool((e < args.tolerance).any()) for _, e in scored]
     oracle = [sum(r for g, r in zip(groups, reachable, strict=True) if g == n) for n in names]
-    print("| mirror | consistency | " + " | ".join(f"{n} (of {groups.count(n)})" for n in names) + " |")
-    print("|---|---|" + "---|" * len(names))
-    print("| a right one among the top | | " + " | ".join(map(str, oracle)) + " |")
-    for a in MIRROR_GRID:
-        for b in CONSISTENCY_GRID:
-            right = [float(e[int(c.score(a, b).argmin())]) < args.tolerance for c, e in scored]
-            counts = [sum(r for g, r in zip(groups, right, strict=True) if g == n) for n in names]
-            shipped = " (shipped)" if (a, b) == (infer.MIRROR_WEIGHT, infer.CONSISTENCY_WEIGHT) else ""
-            print(f"| {a:.1f}{shipped} | {b:.1f} | " + " | ".join(map(str, counts)) + " |")
+    head = "| mirror | consistency | coarse | "
+    print(head + " | ".join(f"{n} (of {groups.count(n)})" for n in names) + " | all |")
+    print("|---|---|---|" + "---|" * (len(names) + 1))
+    print("| a right one among the top | | | " + " | ".join(map(str, oracle)) + f" | {sum(oracle)} |")
+    shipped = (infer.MIRROR_WEIGHT, infer.CONSISTENCY_WEIGHT, infer.COARSE_WEIGHT)
+    for weights in itertools.product(MIRROR_GRID, CONSISTENCY_GRID, COARSE_GRID):
+        right = [float(e[int(c.score(*weights).argmin())]) < args.tolerance for c, e in scored]
+        counts = [sum(r for g, r in zip(groups, right, strict=True) if g == n) for n in names]
+        mark = " (shipped)" if weights == shipped else ""
+        cells = [*(f"{w:.2f}" for w in weights[:-1]), f"{weights[-1]:.2f}{mark}", *map(str, counts)]
+        print("| " + " | ".join(cells) + f" | {sum(counts)} |")
 
 
 if __name__ == "__main__":

@@ -259,7 +259,21 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         torch.testing.assert_close(cands.centre, centre)
         # The MIRROR_TOP best fits, best first; with no tie-breakers the best fit wins.
         assert (cands.fit[cands.top].diff() >= 0).all()
-        assert int(cands.top[cands.score(0.0, 0.0).argmin()]) == int(cands.fit.argmin())
+        assert int(cands.top[cands.score(0.0, 0.0, 0.0).argmin()]) == int(cands.fit.argmin())
+        # The coarse term is each top frame's rotation angle to the coarse frame, over pi:
+        # 0 for the coarse frame itself, 1 for a half turn; weighted heavily, it picks the
+        # top frame nearest the coarse one.
+        assert ((cands.to_coarse >= 0) & (cands.to_coarse <= 1 + 1e-6)).all()
+        coarse_m = rigger._coarse(rigger._prepare(shape, 0, None, None)[0], 0)[2]
+        if "forward" in hints:  # told the facing, the coarse stage has no say
+            assert (cands.to_coarse == 0).all()
+        else:
+            for k, t in enumerate(cands.top.tolist()):
+                cos = ((cands.frames[t] @ coarse_m.T).trace() - 1) / 2
+                assert abs(float(cands.to_coarse[k]) - math.acos(float(cos.clamp(-1, 1))) / math.pi) < 1e-3
+                if cands.coarse[t]:
+                    assert float(cands.to_coarse[k]) < 1e-3
+            assert int(cands.score(0.0, 0.0, 100.0).argmin()) == int(cands.to_coarse.argmin())
         # Candidate heads in the input frame, taken back through each frame, are the heads.
         back = ((cands.heads_in_input() - centre) / scale) @ cands.frames.transpose(1, 2)
         torch.testing.assert_close(back, cands.heads, atol=1e-4, rtol=0)

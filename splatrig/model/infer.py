@@ -33,6 +33,7 @@ from .geometry import (
     hand_focus_indices,
     orient_normals,
     pca_frame,
+    rotation_angle,
     rotation_from_6d,
     segment_features,
     upright_frames,
@@ -69,6 +70,15 @@ CRITIC_MARGIN = 1.0
 #: 32 real cases with no hint and 25 with +Y (0.2: 16 and 22). Checked again for `gpu-8`
 #: (model card): kept, no other pair gained more than one case (37 and 40 of 48; 16 and 26).
 CONSISTENCY_WEIGHT = 0.1
+#: Weight of the angle to the coarse stage's own frame (radians / pi, so 0-1) in the score of
+#: those candidates (not with a forward hint, which overrules it). The coarse stage is
+#: trained on every orientation, so it has a view of front and back of its own, where the
+#: fine stage's skeleton fits a character turned back to front almost as well as the right
+#: way round; the two are wrong on different cases (the real characters with +Y: 27 of 32
+#: within 90° by each, not the same 27). With `gpu-8` (model card, session 14), 0.02 put
+#: all 96 reachable factory tuning decisions right (0: 93), 42 of 49 real ones (40),
+#: and 115 of 116 on fresh factory seeds (113); 0.01-0.03 all scored within one of that.
+COARSE_WEIGHT = 0.02
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
 #: With a forward hint, the coarse frame competes only if it faces this close to the hint
@@ -144,8 +154,10 @@ class FrameCandidates:
     the coarse stage's own frame; ``heads`` (K, 52, 3): the fine stage's posed bone heads in
     each frame (normalised units); ``fit`` (K,): mean distance from a point to its nearest
     predicted bone segment (inf where the critic vetoes); ``top`` (T,): the T = MIRROR_TOP
-    best fits; ``disagree``, ``inconsistent`` (T,): their mirror disagreement and pose
-    inconsistency (radians).
+    best fits; ``disagree``, ``inconsistent``, ``to_coarse`` (T,): their mirror
+    disagreement, pose inconsistency (radians) and angle to the coarse stage's frame
+    (radians / pi), which need not be a candidate (an up hint can rule it out); zero with a
+    forward hint.
     """
 
     centre: torch.Tensor
@@ -157,12 +169,21 @@ class FrameCandidates:
     top: torch.Tensor
     disagree: torch.Tensor
     inconsistent: torch.Tensor
+    to_coarse: torch.Tensor
 
     def score(
-        self, mirror_weight: float = MIRROR_WEIGHT, consistency_weight: float = CONSISTENCY_WEIGHT
+        self,
+        mirror_weight: float = MIRROR_WEIGHT,
+        consistency_weight: float = CONSISTENCY_WEIGHT,
+        coarse_weight: float = COARSE_WEIGHT,
     ) -> torch.Tensor:
         """(T,) the score of the ``top`` candidates (lower is better)."""
-        return self.fit[self.top] + mirror_weight * self.disagree + consistency_weight * self.inconsistent
+        return (
+            self.fit[self.top]
+            + mirror_weight * self.disagree
+            + consistency_weight * self.inconsistent
+            + coarse_weight * self.to_coarse
+        )
 
     def heads_in_input(self) -> torch.Tensor:
         """(K, 52, 3) each candidate's posed bone heads in the input's frame and units."""
@@ -217,8 +238,9 @@ class Rigger:
         segment) wins, among those that the frame critic (where the weights have one)
         does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
-        the ``MIRROR_TOP`` best. Every candidate comes from the
-        shape itself, so the result turns with the input (equivariance). An ``up`` hint
+        the ``MIRROR_TOP`` best, and their angle to the coarse frame (``COARSE_WEIGHT``).
+        Every candidate comes from the shape itself, so the result turns with the input
+        (equivariance). An ``up`` hint
         (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
         turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
         facing is searched. A ``forward`` hint (3,) (the unit direction the character faces;
@@ -329,6 +351,10 @@ class Rigger:
         top = fit.argsort()[:MIRROR_TOP]
         with self.amp:
             mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
+        # Told the facing, the user overrules the coarse stage's view of it.
+        to_coarse = rotation_angle(frames[top] @ coarse.transpose(0, 1)) / np.pi
+        if forward is not None:
+            to_coarse = torch.zeros_like(to_coarse)
         return FrameCandidates(
             centre=centre,
             scale=scale,
@@ -339,6 +365,7 @@ class Rigger:
             top=top,
             disagree=mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads),
             inconsistent=pose_inconsistency(bones)[top],
+            to_coarse=to_coarse,
         )
 
     @torch.no_grad()
