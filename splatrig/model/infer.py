@@ -77,7 +77,7 @@ CONSISTENCY_WEIGHT = 0.1
 #: way round; the two are wrong on different cases (the real characters with +Y: 27 of 32
 #: within 90° by each, not the same 27). With `gpu-8` (model card, session 14), 0.02 put
 #: all 96 reachable factory tuning decisions right (0: 93), 42 of 49 real ones (40),
-#: and 115 of 116 on fresh factory seeds (113); 0.01-0.03 all scored within one of that.
+#: and 115 of 116 on fresh factory seeds (113); 0.01-0.03 all scored within two of that.
 COARSE_WEIGHT = 0.02
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
