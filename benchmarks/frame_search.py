@@ -1,9 +1,9 @@
 """How often the frame search picks a right frame, and with which score weights.
 
 The search's weights (``infer.MIRROR_WEIGHT``, ``CONSISTENCY_WEIGHT``, ``COARSE_WEIGHT``)
-calibrate its score to one network, so they are chosen again with each release. This scores every case
-once (:meth:`~splatrig.model.infer.Rigger.candidates`: the ``MIRROR_TOP`` best fits and
-their terms) and then counts, for a grid of weights, the cases whose pick is right: its
+calibrate its score to one network, so they are chosen again with each release. This
+scores every case once (:meth:`~splatrig.model.infer.Rigger.candidates`: the ``MIRROR_TOP``
+best fits and their terms) and then counts, for a grid of weights, the cases whose pick is right: its
 skeleton within ``--tolerance`` (default 10 %) of the character's height of the truth (mean
 over the bone heads). Cases: held-out factory meshes and splat sets (seeds apart from
 ``splatrig.model.evaluate``'s) and the real characters' bind, posed and splat cases, each

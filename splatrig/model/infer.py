@@ -54,11 +54,11 @@ FLOOR_QUANTILE = 0.002
 QUERY_CHUNK = 32768
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
-#: This weight and ``CONSISTENCY_WEIGHT`` calibrate the score to the shipped network, so they
-#: are chosen again with each release, with or without an up hint, on the factory's tuning
-#: seeds and the real cases (``benchmarks/frame_search.py``; model card, `gpu-7`: with
-#: `gpu-6`'s weights, 0.1 (0.2 with the up) and 0.2, `gpu-7` turned three held-out T/A-pose
-#: meshes backwards).
+#: This weight, ``CONSISTENCY_WEIGHT`` and ``COARSE_WEIGHT`` calibrate the score to the
+#: shipped network, so they are chosen again with each release, with or without an up hint,
+#: on the factory's tuning seeds and the real cases (``benchmarks/frame_search.py``; model
+#: card, `gpu-7`: with `gpu-6`'s weights, 0.1 (0.2 with the up) and 0.2, `gpu-7` turned three
+#: held-out T/A-pose meshes backwards).
 MIRROR_TOP = 6
 MIRROR_WEIGHT = 0.4
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
@@ -240,12 +240,12 @@ class Rigger:
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
         the ``MIRROR_TOP`` best, and their angle to the coarse frame (``COARSE_WEIGHT``).
         Every candidate comes from the shape itself, so the result turns with the input
-        (equivariance). An ``up`` hint
-        (3,) (the input frame's unit up direction, when the user knows it) replaces the axis
-        turns by 12 yaws about it (:func:`~.geometry.upright_frames`), so that only the
-        facing is searched. A ``forward`` hint (3,) (the unit direction the character faces;
-        only with ``up``) completes the frame, which is then the hinted one; the coarse frame
-        competes where it keeps to the hints (:func:`admissible`).
+        (equivariance). An ``up`` hint (3,) (the input frame's unit up direction, when the
+        user knows it) replaces the axis turns by 12 yaws about it
+        (:func:`~.geometry.upright_frames`), so that only the facing is searched. A
+        ``forward`` hint (3,) (the unit direction the character faces; only with ``up``)
+        completes the frame, which is then the hinted one; the coarse frame competes where
+        it keeps to the hints (:func:`admissible`).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W.
