@@ -352,9 +352,11 @@ class Rigger:
         with self.amp:
             mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
         # Told the facing, the user overrules the coarse stage's view of it.
-        to_coarse = rotation_angle(frames[top] @ coarse.transpose(0, 1)) / np.pi
-        if forward is not None:
-            to_coarse = torch.zeros_like(to_coarse)
+        to_coarse = (
+            rotation_angle(frames[top] @ coarse.transpose(0, 1)) / np.pi
+            if forward is None
+            else torch.zeros(len(top), device=frames.device, dtype=frames.dtype)
+        )
         return FrameCandidates(
             centre=centre,
             scale=scale,
