@@ -247,6 +247,7 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
     pts = capsules["points"][1]
     shape = ShapeInput(pts.numpy(), None, pts.numpy(), None)
     up, forward = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    coarse_m = rigger._coarse(rigger._prepare(shape, 0, None, None)[0], 0)[2]  # the hints do not change it
     for hints in ({}, {"up": up}, {"up": up, "forward": forward}):
         centre, scale, m, heads = rigger.frame(pts, **{k: torch.tensor(v).float() for k, v in hints.items()})
         cands = rigger.candidates(shape, **hints)
@@ -264,7 +265,6 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         # 0 for the coarse frame itself, 1 for a half turn; weighted heavily, it picks the
         # top frame nearest the coarse one.
         assert ((cands.to_coarse >= 0) & (cands.to_coarse <= 1 + 1e-6)).all()
-        coarse_m = rigger._coarse(rigger._prepare(shape, 0, None, None)[0], 0)[2]
         if "forward" in hints:  # told the facing, the coarse stage has no say
             assert (cands.to_coarse == 0).all()
         else:
