@@ -11,7 +11,8 @@ with no hint and with the true up (+Y for the real ones)::
 
     python benchmarks/frame_search.py --asset runs/factory_asset.safetensors [--weights FILE]
 
-``--meshes N``, ``--splats N`` (default 40 and 20), ``--characters DIR`` (default
+``--meshes N``, ``--splats N`` (default 40 and 20), ``--seed S`` (the rig's point sampling,
+default 0: a calibration should agree across seeds), ``--characters DIR`` (default
 ``../shared/data/characters``; ``--no-real`` to skip them). Prints one row per triple of
 weights; the shipped one is marked.
 """
@@ -82,6 +83,7 @@ def main() -> None:
     ap.add_argument("--splats", type=int, default=20)
     ap.add_argument("--characters", default=str(ROOT.parent.parent / "shared" / "data" / "characters"))
     ap.add_argument("--no-real", action="store_true")
+    ap.add_argument("--seed", type=int, default=0, help="the rig's point-sampling seed")
     ap.add_argument("--tolerance", type=float, default=0.10, help="share of height")
     args = ap.parse_args()
 
@@ -93,11 +95,12 @@ def main() -> None:
     groups, scored = [], []  # per decision: its group, and (candidates, errors of the top ones)
     for group, shape, up, heads, present, height in cases:
         for hint in (None, up):
-            cands = rigger.candidates(shape, up=hint)
+            cands = rigger.candidates(shape, seed=args.seed, up=hint)
             groups.append(f"{group}, {'true up' if hint is not None else 'no hint'}")
             scored.append((cands, candidate_errors(cands, heads, present, height)))
     names = sorted(set(groups), key=groups.index)
-    print(f"{len(groups)} decisions scored in {time.perf_counter() - start:.0f} s")
+    took = time.perf_counter() - start
+    print(f"{len(groups)} decisions scored (sampling seed {args.seed}) in {took:.0f} s")
     reachable = [bool((e < args.tolerance).any()) for _, e in scored]
     oracle = [sum(r for g, r in zip(groups, reachable, strict=True) if g == n) for n in names]
     head = "| mirror | consistency | coarse | "
