@@ -67,9 +67,11 @@ CRITIC_MARGIN = 1.0
 #: Weight of the pose inconsistency (mean angle, radians; :func:`pose_inconsistency`) in the
 #: score of those candidates. With `gpu-7` it picks the right frame (within 45°) for 28 of
 #: 36 factory tuning shapes with no hint and 28 with the up (0.2: 24 and 26), for 18 of the
-#: 32 real cases with no hint and 25 with +Y (0.2: 16 and 22). Checked again for `gpu-8`
-#: (model card): kept, no other pair gained more than one case (37 and 40 of 48; 16 and 26).
-CONSISTENCY_WEIGHT = 0.1
+#: 32 real cases with no hint and 25 with +Y (0.2: 16 and 22). For `gpu-12` (model card,
+#: session 17), scored with two point-sampling seeds: 0.2 with ``COARSE_WEIGHT`` 0.01 puts
+#: 159 and 158 of 184 decisions right (0.1 with 0.02: 156 and 157), and gains with both
+#: seeds of `gpu-13` too; the real cases with +Y 25 and 25 (23 and 22).
+CONSISTENCY_WEIGHT = 0.2
 #: Weight of the angle to the coarse stage's own frame (radians / pi, so 0-1) in the score of
 #: those candidates (not with a forward hint, which overrules it). The coarse stage is
 #: trained on every orientation, so it has a view of front and back of its own, where the
@@ -78,7 +80,8 @@ CONSISTENCY_WEIGHT = 0.1
 #: within 90° by each, not the same 27). With `gpu-8` (model card, session 14), 0.02 put
 #: all 96 reachable factory tuning decisions right (0: 93), 42 of 49 real ones (40),
 #: and 115 of 116 on fresh factory seeds (113); 0.01-0.03 all scored within two of that.
-COARSE_WEIGHT = 0.02
+#: 0.01 since `gpu-12` (with ``CONSISTENCY_WEIGHT`` 0.2, above).
+COARSE_WEIGHT = 0.01
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
 #: With a forward hint, the coarse frame competes only if it faces this close to the hint
