@@ -69,8 +69,8 @@ CRITIC_MARGIN = 1.0
 #: 36 factory tuning shapes with no hint and 28 with the up (0.2: 24 and 26), for 18 of the
 #: 32 real cases with no hint and 25 with +Y (0.2: 16 and 22). For `gpu-12` (model card,
 #: session 17), scored with two point-sampling seeds: 0.2 with ``COARSE_WEIGHT`` 0.01 puts
-#: 159 and 158 of 184 decisions right (0.1 with 0.02: 156 and 157), and gains with both
-#: seeds of `gpu-13` too; the real cases with +Y 25 and 25 (23 and 22).
+#: 159 and 158 of 184 decisions right (0.1 with 0.02: 156 and 157), the real cases with +Y
+#: 25 and 25 (23 and 22); with `gpu-13` it is no worse with either seed (155 and 156; 155, 154).
 CONSISTENCY_WEIGHT = 0.2
 #: Weight of the angle to the coarse stage's own frame (radians / pi, so 0-1) in the score of
 #: those candidates (not with a forward hint, which overrules it). The coarse stage is
