@@ -801,8 +801,14 @@ def test_bone_outputs_mirrored_twice_are_the_same_and_swap_sides():
     # The rotation of the image maps the image of a vector to the image of its rotation.
     v = torch.randn(3)
     torch.testing.assert_close(m.rotations[0, right] @ (v * s), (b.rotations[0, left] @ v) * s)
-    avg = b.averaged(b)
-    torch.testing.assert_close(avg.rotations, b.rotations, atol=1e-5, rtol=0)
+    # The mean runs over the list and each one's batch; a rotation averaged with itself stays.
+    avg = BoneOutputs.mean([b, m])
+    torch.testing.assert_close(avg.posed_heads[0], (b.posed_heads.sum(0) + m.posed_heads.sum(0)) / 4)
+    torch.testing.assert_close(torch.det(avg.rotations), torch.ones(1, NUM_BONES), atol=1e-5, rtol=0)
+    first = BoneOutputs(
+        *(getattr(b, f)[:1] for f in ("posed_heads", "posed_tails", "rest_heads", "rest_tails", "rotations"))
+    )
+    torch.testing.assert_close(BoneOutputs.mean([first, first]).rotations, b.rotations[:1], atol=1e-5, rtol=0)
 
 
 def test_mirror_averaged_bones_are_exactly_mirror_equivariant(tiny_model, capsules):
@@ -812,8 +818,20 @@ def test_mirror_averaged_bones_are_exactly_mirror_equivariant(tiny_model, capsul
     pts = capsules["points"][0]
     hands = pts[:2].clone()
     s = torch.tensor([-1.0, 1.0, 1.0])
-    for mirror, close in ((True, True), (False, False)):
-        b = rigger.bones(pts, None, hands, seed=3, mirror=mirror)[2]
-        bm = rigger.bones(pts * s, None, hands * s, seed=3, mirror=mirror)[2]
-        gap = (bm.mirrored().posed_heads - b.posed_heads).abs().max()
-        assert (gap < 1e-4) == close, (mirror, float(gap))
+    for samples in (1, 3):
+        for mirror, close in ((True, True), (False, False)):
+            b = rigger.bones(pts, None, hands, seed=3, mirror=mirror, samples=samples)[2]
+            bm = rigger.bones(pts * s, None, hands * s, seed=3, mirror=mirror, samples=samples)[2]
+            gap = (bm.mirrored().posed_heads - b.posed_heads).abs().max()
+            assert (gap < 1e-4) == close, (samples, mirror, float(gap))
+
+
+def test_fine_samples_draw_other_points_the_first_as_a_single_draw(tiny_model, capsules):
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][0]
+    hands = pts[:2].clone()
+    one = rigger.fine(pts, None, hands, seed=5)[2]
+    three = rigger.fine(pts, None, hands, seed=5, samples=3)[2]
+    assert one.shape[0] == 1 and three.shape[0] == 3
+    torch.testing.assert_close(three[:1], one, atol=1e-5, rtol=0)
+    assert (three[1] - three[0]).abs().max() > 1e-4 and (three[2] - three[1]).abs().max() > 1e-4

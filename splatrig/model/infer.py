@@ -52,6 +52,12 @@ FLOOR_QUANTILE = 0.002
 
 
 QUERY_CHUNK = 32768
+#: Point samples of the shape that the final fine pass averages its bones over (one batch;
+#: :meth:`Rigger.bones`). Each sample draws other points, so the mean removes part of the
+#: sampling noise: with the true frame, `gpu-12`'s joint error on 32 held-out meshes went
+#: 1.630 / 1.116 % (mean / median) with 1 sample -> 1.613 / 1.086 with 2 -> 1.595 / 1.051
+#: with 4, for 1.9 -> 2.3 -> 3.3 s per 8k-point mesh on the 2-core CPU (model card, session 18).
+FINE_SAMPLES = 4
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
 #: This weight, ``CONSISTENCY_WEIGHT`` and ``COARSE_WEIGHT`` calibrate the score to the
@@ -381,16 +387,28 @@ class Rigger:
         hands: torch.Tensor,
         seed: int = 0,
         levels: int = NUM_LEVELS,
+        samples: int = 1,
+        mirror: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Fine stage on (S, 3) working-frame points -> (latents, bone tokens, outputs (1, 52, 18));
-        ``levels`` = 1 decodes the hips only."""
+        """Fine stage on (S, 3) working-frame points -> (latents, bone tokens, outputs (B, 52, 18))
+        in one batch: ``samples`` point samples of the shape (hand-focused, seeded), followed
+        with ``mirror`` by the mirror images (x -> -x) of the same samples (B = ``samples``,
+        doubled); ``levels`` = 1 decodes the hips only."""
         gen = torch.Generator(device="cpu").manual_seed(seed + 1)
         n = min(self.model.cfg.fine.num_points, pts_w.shape[0])
-        idx = hand_focus_indices(pts_w[None].cpu(), hands[None].cpu(), n, generator=gen)[0].to(pts_w.device)
+        k = samples
+        idx = hand_focus_indices(
+            pts_w[None].cpu().expand(k, -1, -1), hands[None].cpu().expand(k, -1, -1), n, generator=gen
+        ).to(pts_w.device)
+        x = pts_w[idx]
+        nx = None if nrm_w is None else nrm_w[idx]
+        if mirror:
+            # The very same points, reflected: the mirror pass sees exactly the mirror image.
+            s = MIRROR_X.to(x)
+            x = torch.cat([x, x * s])
+            nx = None if nx is None else torch.cat([nx, nx * s])
         with self.amp:
-            return self.model.fine(
-                pts_w[idx][None], None if nrm_w is None else nrm_w[idx][None], levels=levels
-            )
+            return self.model.fine(x, nx, levels=levels)
 
     @torch.no_grad()
     def bones(
@@ -400,24 +418,24 @@ class Rigger:
         hands: torch.Tensor,
         seed: int = 0,
         mirror: bool = True,
+        samples: int = FINE_SAMPLES,
     ) -> tuple[torch.Tensor, torch.Tensor, BoneOutputs]:
-        """The full fine stage (:meth:`fine`) -> (latents, bone tokens, bones).
+        """The full fine stage (:meth:`fine`) -> (latents, bone tokens, bones); the latents
+        and tokens are those of the first sample.
 
-        ``mirror``: the bones are the mean of the prediction for the shape and the mirror
-        image of the prediction for its mirror image (x -> -x; the very same points, so
-        the result is exactly mirror-equivariant). A network is only roughly equivariant:
-        the mean of the two lowered the joint error of 22 of 32 held-out meshes (mean 2.85
-        -> 2.82 % of height with their true up), for one more fine pass.
+        The bones are the mean over ``samples`` point samples of the shape (see
+        ``FINE_SAMPLES``) and, with ``mirror``, over the mirror images of the predictions for
+        the mirror images of those samples (x -> -x; the very same points, so the result is
+        exactly mirror-equivariant). A network is only roughly equivariant: the mirror mean
+        lowered the joint error of 22 of 32 held-out meshes (mean 2.85 -> 2.82 % of height
+        with their true up).
         """
-        lat, tokens, out = self.fine(pts_w, nrm_w, hands, seed)
-        bones = BoneOutputs.from_raw(out.float())
-        if not mirror:
-            return lat, tokens, bones
-        s = MIRROR_X.to(pts_w)
-        # Each hand cube goes with its points (left stays first), so that both passes draw
-        # the very same points.
-        _, _, out_m = self.fine(pts_w * s, None if nrm_w is None else nrm_w * s, hands * s, seed)
-        return lat, tokens, bones.averaged(BoneOutputs.from_raw(out_m.float()).mirrored())
+        lat, tokens, out = self.fine(pts_w, nrm_w, hands, seed, samples=samples, mirror=mirror)
+        raw = out.float()
+        parts = [BoneOutputs.from_raw(raw[:samples])]
+        if mirror:
+            parts.append(BoneOutputs.from_raw(raw[samples:]).mirrored())
+        return lat[:1], tokens[:1], BoneOutputs.mean(parts)
 
     @torch.no_grad()
     def weights(
@@ -455,9 +473,10 @@ class Rigger:
         up: np.ndarray | None = None,
         mirror: bool = True,
         forward: np.ndarray | None = None,
+        samples: int = FINE_SAMPLES,
     ) -> Prediction:
         """Rig one shape; deterministic for a given ``seed``. ``search``, ``up`` (3,),
-        ``forward`` (3,): see :meth:`frame`; ``mirror``: see :meth:`bones`."""
+        ``forward`` (3,): see :meth:`frame`; ``mirror``, ``samples``: see :meth:`bones`."""
         dev = self.device
         pts, nrm, up_t, fw_t = self._prepare(shape, seed, up, forward)
         centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t)
@@ -478,7 +497,7 @@ class Rigger:
             m = fix @ m
             pts_w, hands, anchors = pts_w @ fix.T, hands @ fix.T, anchors @ fix.T
             nrm_w = None if nrm_w is None else nrm_w @ fix.T
-        lat, tokens, bones = self.bones(pts_w, nrm_w, hands, seed, mirror)
+        lat, tokens, bones = self.bones(pts_w, nrm_w, hands, seed, mirror, samples)
 
         q = _tensor(shape.queries, dev)
         q_w = to_w(q, m)

@@ -20,6 +20,7 @@ axes, +Y up, facing +Z, left +X, of the character's posed hips), and the *rest* 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -339,15 +340,20 @@ class BoneOutputs:
             s[:, None] * twin * s,
         )
 
-    def averaged(self, other: BoneOutputs) -> BoneOutputs:
-        """The mean of two predictions of the same bones (rotations: the nearest rotation
-        to the mean matrix)."""
+    @staticmethod
+    def mean(predictions: Sequence[BoneOutputs]) -> BoneOutputs:
+        """The mean of predictions of the same bones, over the list and each one's batch
+        (B -> 1; rotations: the nearest rotation to the mean matrix)."""
+
+        def avg(field: str) -> torch.Tensor:
+            return torch.cat([getattr(p, field) for p in predictions]).mean(0, keepdim=True)
+
         return BoneOutputs(
-            (self.posed_heads + other.posed_heads) / 2,
-            (self.posed_tails + other.posed_tails) / 2,
-            (self.rest_heads + other.rest_heads) / 2,
-            (self.rest_tails + other.rest_tails) / 2,
-            project_rotation(self.rotations + other.rotations),
+            avg("posed_heads"),
+            avg("posed_tails"),
+            avg("rest_heads"),
+            avg("rest_tails"),
+            project_rotation(avg("rotations")),
         )
 
 
