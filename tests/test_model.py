@@ -30,7 +30,13 @@ from splatrig.model.network import BoneOutputs, NetConfig, RigModel, StageConfig
 from splatrig.model.postprocess import densify, postprocess
 from splatrig.model.targets import TRAIN_AUGMENT, Augment, make_targets
 from splatrig.model.train import TrainStep, critic_batch
-from splatrig.model.weights_io import DEFAULT_WEIGHTS, load_weights, save_sharded, save_weights
+from splatrig.model.weights_io import (
+    DEFAULT_SEARCH_WEIGHTS,
+    DEFAULT_WEIGHTS,
+    load_weights,
+    save_sharded,
+    save_weights,
+)
 from splatrig.rigfile import Rig
 from splatrig.skeleton import BONE_NAMES, NUM_BONES, PARENTS, SIDE
 
@@ -562,11 +568,32 @@ def test_int8_weights_round_trip(tmp_path, tiny_model):
 
 
 def test_shipped_weights_load_and_rig():
-    if not DEFAULT_WEIGHTS.exists():
-        pytest.skip(f"no shipped weights at {DEFAULT_WEIGHTS}")
-    assert DEFAULT_WEIGHTS.stat().st_size <= 40 << 20
-    model, notes = load_weights(DEFAULT_WEIGHTS)
-    assert sum(p.numel() for p in model.parameters()) > 1e6 and "step" in notes
+    files = (DEFAULT_WEIGHTS, DEFAULT_SEARCH_WEIGHTS)
+    if not all(f.exists() for f in files):
+        pytest.skip(f"no shipped weights at {DEFAULT_WEIGHTS.parent}")
+    assert sum(f.stat().st_size for f in files) <= 40 << 20  # all shipped weights together
+    releases = []
+    for f in files:
+        model, notes = load_weights(f)
+        assert sum(p.numel() for p in model.parameters()) > 1e6 and "step" in notes
+        releases.append(notes["release"])
+    assert releases[0] != releases[1]
+    rigger = Rigger()
+    assert rigger.search_model is not rigger.model
+
+
+def test_search_network_finds_the_frame_the_rig_network_the_bones(capsules):
+    torch.manual_seed(1)
+    rig_net, search_net = RigModel(TINY).eval(), RigModel(TINY).eval()
+    both = Rigger(model=rig_net, search_model=search_net)
+    assert Rigger(model=rig_net).search_model is rig_net  # one network given: it does both
+    pts = capsules["points"][0]
+    for a, b in zip(both.frame(pts), Rigger(model=search_net).frame(pts), strict=True):
+        torch.testing.assert_close(a, b)
+    assert not torch.allclose(both.frame(pts)[3], Rigger(model=rig_net).frame(pts)[3])
+    hands = pts[:2].clone()
+    got, want = both.bones(pts, None, hands)[2], Rigger(model=rig_net).bones(pts, None, hands)[2]
+    torch.testing.assert_close(got.posed_heads, want.posed_heads)
 
 
 def test_rig_command_batches_past_failures(tmp_path, tiny_model, capsules):

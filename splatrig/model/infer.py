@@ -42,7 +42,7 @@ from .humanoid import require_humanoid
 from .network import MIRROR_X, ROT6D, BoneOutputs, RigModel, mirror_bone_points
 from .postprocess import postprocess
 from .targets import HANDS
-from .weights_io import DEFAULT_WEIGHTS, load_weights
+from .weights_io import DEFAULT_SEARCH_WEIGHTS, DEFAULT_WEIGHTS, load_weights
 
 if TYPE_CHECKING:
     from ..mesh import Mesh
@@ -214,20 +214,38 @@ def _tensor(a: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
 
 
 class Rigger:
-    """The loaded network on one device; call :meth:`rig_points` per shape."""
+    """The loaded networks on one device; call :meth:`rig_points` per shape.
+
+    Two networks: ``model`` for the rig (hips refinement, final fine pass, blend weights)
+    and ``search_model`` for the coarse stage and the frame search (:meth:`frame`). By
+    default both are shipped: the search network is an earlier release that picks frames
+    better, the rig network a later one that is more precise in the frame it is given
+    (model card, session 18). Given ``weights`` (or ``model``) alone, that one network does
+    both.
+    """
 
     def __init__(
         self,
         weights: str | os.PathLike | list | None = None,
         device: str | torch.device = "cpu",
         model: RigModel | None = None,
+        search_weights: str | os.PathLike | list | None = None,
+        search_model: RigModel | None = None,
     ) -> None:
         self.device = torch.device(device)
-        self.model = (
-            model.to(self.device).eval()
-            if model is not None
-            else load_weights(weights or DEFAULT_WEIGHTS, self.device)[0]
+
+        def load(m: RigModel | None, w: str | os.PathLike | list | None) -> RigModel | None:
+            if m is not None:
+                return m.to(self.device).eval()
+            return None if w is None else load_weights(w, self.device)[0]
+
+        shipped = weights is None and model is None
+        self.model = load(model, weights or DEFAULT_WEIGHTS)
+        self.search_model = load(
+            search_model, search_weights or (DEFAULT_SEARCH_WEIGHTS if shipped else None)
         )
+        if self.search_model is None:
+            self.search_model = self.model
         self.amp = torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.device.type == "cuda")
 
     @torch.no_grad()
@@ -310,14 +328,14 @@ class Rigger:
         gen = torch.Generator(device="cpu").manual_seed(seed)
         centre, scale = centre_and_scale(points[None])
         order = torch.randperm(points.shape[0], generator=gen).to(points.device)
-        n = self.model.cfg.coarse.num_points
+        n = self.search_model.cfg.coarse.num_points
         norm = (points[order[:n]][None] - centre[:, None]) / scale[:, None, None]
         pca = pca_frame(norm)
         with self.amp:
-            heads_p, rot = self.model.coarse(norm @ pca)
+            heads_p, rot = self.search_model.coarse(norm @ pca)
         m = rot[0] @ pca[0].transpose(0, 1)
         rough = heads_p[0] @ rot[0].transpose(0, 1)
-        return centre[0], scale[0], m, rough, pca[0], points[order[: self.model.cfg.fine.num_points]]
+        return centre[0], scale[0], m, rough, pca[0], points[order[: self.search_model.cfg.fine.num_points]]
 
     def _candidates(
         self,
@@ -342,8 +360,8 @@ class Rigger:
         frames = frames[kept]
         x = ((sample - centre) / scale)[None] @ frames.transpose(1, 2)  # (K, n, 3)
         with self.amp:
-            lat, _, out = self.model.fine(x, None)
-            critic = None if self.model.critic is None else self.model.critic(lat).float()
+            lat, _, out = self.search_model.fine(x, None)
+            critic = None if self.search_model.critic is None else self.search_model.critic(lat).float()
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
         if critic is not None:
@@ -359,7 +377,7 @@ class Rigger:
         # near-equal fit.
         top = fit.argsort()[:MIRROR_TOP]
         with self.amp:
-            mirrored = BoneOutputs.from_raw(self.model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
+            mirrored = BoneOutputs.from_raw(self.search_model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
         # Told the facing, the user overrules the coarse stage's view of it.
         to_coarse = (
             rotation_angle(frames[top] @ coarse.transpose(0, 1)) / np.pi
@@ -581,7 +599,9 @@ def rig(
         source: a 3DGS PLY / mesh file (OBJ, GLB, glTF, VRM, mesh PLY), or loaded
             :class:`~splatrig.gaussians.Gaussians` / :class:`~splatrig.mesh.Mesh`.
         device: ``"cpu"`` or ``"cuda"`` (network and skinning).
-        weights: network weights (default: the shipped ``splatrig/weights/rignet.safetensors``).
+        weights: network weights (default: the shipped ``splatrig/weights/rignet.safetensors``,
+            with ``rignet_search.safetensors`` for the frame search; a file given here
+            does both, see :class:`Rigger`).
         seed: fixes the point sampling, so a rig is reproducible.
         rest: also return the input moved into the canonical T-pose rest (dual-quaternion
             skinning by ``rig.pose_to_rest``); ``False`` returns None instead.

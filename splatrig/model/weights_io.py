@@ -26,6 +26,10 @@ from ..errors import SplatrigError
 from .network import NetConfig, RigModel
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "rignet.safetensors"
+#: The shipped network of the coarse stage and the frame search (:class:`~.infer.Rigger`),
+#: an earlier release that picks frames better than the shipped rigging network; the
+#: frame search's score weights are calibrated to it.
+DEFAULT_SEARCH_WEIGHTS = DEFAULT_WEIGHTS.with_name("rignet_search.safetensors")
 #: Key suffix of an int8 matrix's per-row scales.
 SCALE_SUFFIX = ".int8_scale"
 #: The metadata's ``format`` of every weights file and shard.
