@@ -55,8 +55,9 @@ QUERY_CHUNK = 32768
 #: Point samples of the shape that the final fine pass averages its bones over (one batch;
 #: :meth:`Rigger.bones`). Each sample draws other points, so the mean removes part of the
 #: sampling noise: with the true frame, `gpu-12`'s joint error on 32 held-out meshes went
-#: 1.630 / 1.116 % (mean / median) with 1 sample -> 1.613 / 1.086 with 2 -> 1.595 / 1.051
-#: with 4, for 1.9 -> 2.3 -> 3.3 s per 8k-point mesh on the 2-core CPU (model card, session 18).
+#: 1.630 / 1.116 % (mean / median) with 1 sample -> 1.603 / 1.069 with 4 (8: 1.598 / 1.076),
+#: for 5.34 -> 6.01 s per 100k splats on the 2-core CPU and 0.236 -> 0.237 s on an H100
+#: (model card, session 18).
 FINE_SAMPLES = 4
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
@@ -414,9 +415,11 @@ class Rigger:
         doubled); ``levels`` = 1 decodes the hips only."""
         gen = torch.Generator(device="cpu").manual_seed(seed + 1)
         n = min(self.model.cfg.fine.num_points, pts_w.shape[0])
-        k = samples
         idx = hand_focus_indices(
-            pts_w[None].cpu().expand(k, -1, -1), hands[None].cpu().expand(k, -1, -1), n, generator=gen
+            pts_w[None].cpu().expand(samples, -1, -1),
+            hands[None].cpu().expand(samples, -1, -1),
+            n,
+            generator=gen,
         ).to(pts_w.device)
         x = pts_w[idx]
         nx = None if nrm_w is None else nrm_w[idx]

@@ -345,8 +345,8 @@ class BoneOutputs:
         """The mean of predictions of the same bones, over the list and each one's batch
         (B -> 1; rotations: the nearest rotation to the mean matrix)."""
 
-        def avg(field: str) -> torch.Tensor:
-            return torch.cat([getattr(p, field) for p in predictions]).mean(0, keepdim=True)
+        def avg(name: str) -> torch.Tensor:
+            return torch.cat([getattr(p, name) for p in predictions]).mean(0, keepdim=True)
 
         return BoneOutputs(
             avg("posed_heads"),
