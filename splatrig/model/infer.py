@@ -235,18 +235,16 @@ class Rigger:
     ) -> None:
         self.device = torch.device(device)
 
-        def load(m: RigModel | None, w: str | os.PathLike | list | None) -> RigModel | None:
-            if m is not None:
-                return m.to(self.device).eval()
-            return None if w is None else load_weights(w, self.device)[0]
+        def load(m: RigModel | None, w: str | os.PathLike | list) -> RigModel:
+            return m.to(self.device).eval() if m is not None else load_weights(w, self.device)[0]
 
-        shipped = weights is None and model is None
         self.model = load(model, weights or DEFAULT_WEIGHTS)
-        self.search_model = load(
-            search_model, search_weights or (DEFAULT_SEARCH_WEIGHTS if shipped else None)
+        given_alone = (
+            (weights is not None or model is not None) and search_weights is None and search_model is None
         )
-        if self.search_model is None:
-            self.search_model = self.model
+        self.search_model = (
+            self.model if given_alone else load(search_model, search_weights or DEFAULT_SEARCH_WEIGHTS)
+        )
         self.amp = torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.device.type == "cuda")
 
     @torch.no_grad()
