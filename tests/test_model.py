@@ -862,3 +862,20 @@ def test_fine_samples_draw_other_points_the_first_as_a_single_draw(tiny_model, c
     assert one.shape[0] == 1 and three.shape[0] == 3
     torch.testing.assert_close(three[:1], one, atol=1e-5, rtol=0)
     assert (three[1] - three[0]).abs().max() > 1e-4 and (three[2] - three[1]).abs().max() > 1e-4
+
+
+def test_weight_context_pools_the_samples_and_duplicates_change_nothing(tiny_model, capsules):
+    """The weight decoder's context holds every sample's latents and tokens; K copies of one
+    sample's context give exactly that sample's weights, and K different samples other ones."""
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][0]
+    hands = pts[:2].clone()
+    m = tiny_model.cfg.fine.latents
+    lat, tokens, bones = rigger.bones(pts, None, hands, seed=2, samples=3)
+    assert lat.shape[:2] == (1, 3 * m) and tokens.shape[:2] == (1, 3 * 52)
+    first_lat, first_tok = lat[:, :m], tokens[:, :52]
+    single = densify(*rigger.weights(first_lat, first_tok, bones, pts, None))
+    copies = densify(*rigger.weights(first_lat.repeat(1, 3, 1), first_tok.repeat(1, 3, 1), bones, pts, None))
+    pooled = densify(*rigger.weights(lat, tokens, bones, pts, None))
+    torch.testing.assert_close(copies, single, atol=1e-5, rtol=0)
+    assert (pooled - single).abs().max() > 1e-4

@@ -439,8 +439,12 @@ class Rigger:
         mirror: bool = True,
         samples: int = FINE_SAMPLES,
     ) -> tuple[torch.Tensor, torch.Tensor, BoneOutputs]:
-        """The full fine stage (:meth:`fine`) -> (latents, bone tokens, bones); the latents
-        and tokens are those of the first sample.
+        """The full fine stage (:meth:`fine`) -> (latents (1, K·M, C), bone tokens (1, K·52, C),
+        bones): the latents and tokens of the K = ``samples`` point samples side by side, the
+        weight decoder's context. Its cross-attention then pools the samples in one pass
+        (identical samples would give exactly one sample's weights): on 32 held-out meshes
+        in their true frame the median weight error fell 0.0824 -> 0.0795, for 0.3-0.5 s
+        more per 100k queries on the 2-core CPU (model card, session 19).
 
         The bones are the mean over ``samples`` point samples of the shape (see
         ``FINE_SAMPLES``) and, with ``mirror``, over the mirror images of the predictions for
@@ -454,7 +458,9 @@ class Rigger:
         parts = [BoneOutputs.from_raw(raw[:samples])]
         if mirror:
             parts.append(BoneOutputs.from_raw(raw[samples:]).mirrored())
-        return lat[:1], tokens[:1], BoneOutputs.mean(parts)
+        width = lat.shape[-1]
+        context = lat[:samples].reshape(1, -1, width), tokens[:samples].reshape(1, -1, width)
+        return *context, BoneOutputs.mean(parts)
 
     @torch.no_grad()
     def weights(
