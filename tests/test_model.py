@@ -872,8 +872,8 @@ def test_weight_context_pools_the_samples_and_duplicates_change_nothing(tiny_mod
     hands = pts[:2].clone()
     m = tiny_model.cfg.fine.latents
     lat, tokens, bones = rigger.bones(pts, None, hands, seed=2, samples=3)
-    assert lat.shape[:2] == (1, 3 * m) and tokens.shape[:2] == (1, 3 * 52)
-    first_lat, first_tok = lat[:, :m], tokens[:, :52]
+    assert lat.shape[:2] == (1, 3 * m) and tokens.shape[:2] == (1, 3 * NUM_BONES)
+    first_lat, first_tok = lat[:, :m], tokens[:, :NUM_BONES]
     single = densify(*rigger.weights(first_lat, first_tok, bones, pts, None))
     copies = densify(*rigger.weights(first_lat.repeat(1, 3, 1), first_tok.repeat(1, 3, 1), bones, pts, None))
     pooled = densify(*rigger.weights(lat, tokens, bones, pts, None))
