@@ -356,7 +356,10 @@ def test_browser_shows_the_character_and_the_heat_map_follows_the_bone(viewer):
         browser.open(viewer.url)
         # Software WebGL on a busy machine takes a while for the first frame.
         browser.capture_when(lambda p: _hot(canvas_pixels(p)).sum() > 50, timeout_s=40)
-        a = canvas_pixels(browser.capture_settled(timeout_s=10, settle_s=1.0))
+        # The first frames may show the playback subset; software WebGL then repaints for
+        # 10 s or more as the full set arrives, and a capture taken before it settles can
+        # catch the character without its heat (two of four runs failed so with a 10 s limit).
+        a = canvas_pixels(browser.capture_settled(timeout_s=40, settle_s=1.0))
         body = drawn(a)
         assert body.mean() > 0.01, "the WebGL canvas is blank"
         assert a[body].std() > 10, "the character is drawn in one flat colour"
@@ -367,7 +370,8 @@ def test_browser_shows_the_character_and_the_heat_map_follows_the_bone(viewer):
         def recoloured(png: bytes) -> bool:
             return (np.abs(canvas_pixels(png) - a).max(axis=2) > 40).mean() > 0.002
 
-        b = canvas_pixels(browser.capture_when(recoloured, timeout_s=20))
+        browser.capture_when(recoloured, timeout_s=20)
+        b = canvas_pixels(browser.capture_settled(timeout_s=40, settle_s=1.0))
     changed = np.abs(a - b).max(axis=2) > 40
     assert changed.mean() > 0.002, "picking another bone did not change the picture"
 
