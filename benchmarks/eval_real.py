@@ -24,6 +24,7 @@ def body_check(asset: str) -> None:
         BaselineUnavailable,
         blender_weights,
         harmonic_weights,
+        heat_weights,
         nearest_bone_weights,
     )
     from splatrig.evaluation.metrics import dominant_accuracy, weight_error
@@ -48,6 +49,7 @@ def body_check(asset: str) -> None:
         "nearest": lambda: nearest_bone_weights(verts, heads, tails, present),
         "harmonic (k=2)": lambda: harmonic_weights(verts, faces, heads, tails, present, height, k=2),
         "blender": lambda: blender_weights(verts, faces, heads, tails, present, height),
+        "heat": lambda: heat_weights(verts, faces, heads, tails, present, height),
     }
     print(f"Factory template body: {len(verts)} skin vertices, ground-truth skeleton given.\n")
     print("| method | weight err | dominant % | s |\n|---|---|---|---|")

@@ -276,6 +276,18 @@ def test_harmonic_weights_on_a_cylinder() -> None:
     assert 0.2 < w[middle, BONE_INDEX["Hips"]].mean() < 0.8  # a smooth blend at the joint
 
 
+def test_heat_weights_on_a_cylinder() -> None:
+    pytest.importorskip("scipy")
+    pytest.importorskip("rtree")
+    from splatrig.evaluation.baselines import heat_weights
+
+    v, f, heads, tails, present = _two_bone_cylinder()
+    w = heat_weights(v, f, heads, tails, present, height=2.0)
+    _check_two_bone_weights(w, v)
+    middle = np.abs(v[:, 1] - 1.0) < 0.05
+    assert 0.2 < w[middle, BONE_INDEX["Hips"]].mean() < 0.8  # a smooth blend at the joint
+
+
 def test_blender_weights_on_a_cylinder() -> None:
     import shutil
 

@@ -5,7 +5,9 @@
   of a **voxel-wrapped watertight proxy** (TetGen aborts on self-intersecting game
   meshes), transferred back to the input vertices by nearest point (METRICS.md);
 * :func:`blender_weights` — Blender's automatic weights (bone heat), headless,
-  after separating the mesh into loose parts.
+  after separating the mesh into loose parts;
+* :func:`heat_weights` — splatrig's own bone heat (:mod:`.bone_heat`, which
+  follows Blender's), for machines without Blender.
 
 The optional ones raise :class:`BaselineUnavailable` when their tool is missing or
 fails, so the harness can skip them cleanly.
@@ -157,6 +159,31 @@ def _with_length(bones: np.ndarray, height: float) -> np.ndarray:
     short = np.linalg.norm(bones[:, 1] - bones[:, 0], axis=1) < 1e-3 * height
     bones[short, 1] = bones[short, 0] - [0.0, 0.05 * height, 0.0]
     return bones
+
+
+def heat_weights(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    heads: np.ndarray,
+    tails: np.ndarray,
+    present: np.ndarray,
+    height: float,
+) -> np.ndarray:
+    """(V, 52) :func:`.bone_heat.bone_heat_weights` on the welded mesh; raises
+    :class:`BaselineUnavailable` without scipy or rtree."""
+    try:
+        import rtree  # noqa: F401 (trimesh's ray queries need it)
+        import scipy  # noqa: F401
+    except ImportError as e:
+        raise BaselineUnavailable(f"bone heat needs scipy and rtree ({e})") from None
+    from .bone_heat import bone_heat_weights
+
+    idx, bones = _bones(heads, tails, present)
+    bones = _with_length(bones, height)
+    welded, wfaces, inverse = _welded(vertices, faces, 1e-6 * height)
+    out = np.zeros((len(vertices), NUM_BONES))
+    out[:, idx] = bone_heat_weights(welded, wfaces, bones[:, 0], bones[:, 1])[inverse]
+    return out
 
 
 def blender_weights(

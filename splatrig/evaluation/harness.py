@@ -19,7 +19,13 @@ import numpy as np
 
 from ..errors import SplatrigError
 from . import METHODS
-from .baselines import BaselineUnavailable, blender_weights, harmonic_weights, nearest_bone_weights
+from .baselines import (
+    BaselineUnavailable,
+    blender_weights,
+    harmonic_weights,
+    heat_weights,
+    nearest_bone_weights,
+)
 from .cases import Case, animation_frames, bind_case, character_truth, posed_case, splat_case
 from .gltf_skin import load_skinned
 from .scoring import Prediction, score
@@ -102,6 +108,9 @@ RUNNERS: dict[str, Callable[[Case], Prediction]] = {
     ),
     "blender": _weights_method(
         lambda c: blender_weights(c.points, c.faces, c.heads, c.tails, c.present, c.height), True
+    ),
+    "heat": _weights_method(
+        lambda c: heat_weights(c.points, c.faces, c.heads, c.tails, c.present, c.height), True
     ),
     "truth": lambda c: Prediction.with_true_skeleton(c, c.weights, skeleton_given=False),
 }
