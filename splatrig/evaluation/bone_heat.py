@@ -93,12 +93,13 @@ def _visible(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, target
         return out
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     direction = d[ok] / length[ok, None]
-    # Start a little off the surface so the point's own faces do not count as a hit.
-    start = points[ok] + 1e-4 * length[ok, None] * direction
-    hit, ray = mesh.ray.intersects_location(start, direction, multiple_hits=False)[:2]
-    first = np.full(len(start), np.inf)
+    hit, ray = mesh.ray.intersects_location(points[ok], direction, multiple_hits=True)[:2]
+    first = np.full(len(ok), np.inf)
     if len(ray):
-        np.minimum.at(first, ray, np.linalg.norm(np.reshape(hit, (-1, 3)) - start[ray], axis=1))
+        dist = np.linalg.norm(np.reshape(hit, (-1, 3)) - points[ok][ray], axis=1)
+        # The point's own faces report hits at (about) zero distance: skip those.
+        near = dist > 1e-3 * length[ok][ray]
+        np.minimum.at(first, ray[near], dist[near])
     out[ok] = first >= 0.999 * length[ok]
     return out
 
