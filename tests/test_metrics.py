@@ -265,24 +265,16 @@ def test_nearest_bone_weights_are_one_hot_on_the_nearest_segment() -> None:
     assert (w[v[:, 1] < 0.99, BONE_INDEX["Hips"]] == 1).all()
 
 
-def test_harmonic_weights_on_a_cylinder() -> None:
-    pytest.importorskip("igl")
-    from splatrig.evaluation.baselines import harmonic_weights
+@pytest.mark.parametrize(
+    ("method", "needs"), [("harmonic_weights", ("igl",)), ("heat_weights", ("scipy", "rtree"))]
+)
+def test_smooth_weights_on_a_cylinder(method: str, needs: tuple[str, ...]) -> None:
+    for module in needs:
+        pytest.importorskip(module)
+    from splatrig.evaluation import baselines
 
     v, f, heads, tails, present = _two_bone_cylinder()
-    w = harmonic_weights(v, f, heads, tails, present, height=2.0)
-    _check_two_bone_weights(w, v)
-    middle = np.abs(v[:, 1] - 1.0) < 0.05
-    assert 0.2 < w[middle, BONE_INDEX["Hips"]].mean() < 0.8  # a smooth blend at the joint
-
-
-def test_heat_weights_on_a_cylinder() -> None:
-    pytest.importorskip("scipy")
-    pytest.importorskip("rtree")
-    from splatrig.evaluation.baselines import heat_weights
-
-    v, f, heads, tails, present = _two_bone_cylinder()
-    w = heat_weights(v, f, heads, tails, present, height=2.0)
+    w = getattr(baselines, method)(v, f, heads, tails, present, height=2.0)
     _check_two_bone_weights(w, v)
     middle = np.abs(v[:, 1] - 1.0) < 0.05
     assert 0.2 < w[middle, BONE_INDEX["Hips"]].mean() < 0.8  # a smooth blend at the joint

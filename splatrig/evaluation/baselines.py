@@ -161,6 +161,20 @@ def _with_length(bones: np.ndarray, height: float) -> np.ndarray:
     return bones
 
 
+def _segments_and_welded(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    heads: np.ndarray,
+    tails: np.ndarray,
+    present: np.ndarray,
+    height: float,
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """What the bone-heat baselines share: present bone indices, their (k, 2, 3) segments with
+    a length (:func:`_with_length`), and the mesh welded at UV seams (:func:`_welded`)."""
+    idx, bones = _bones(heads, tails, present)
+    return idx, _with_length(bones, height), _welded(vertices, faces, 1e-6 * height)
+
+
 def heat_weights(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -178,9 +192,9 @@ def heat_weights(
         raise BaselineUnavailable(f"bone heat needs scipy and rtree ({e})") from None
     from .bone_heat import bone_heat_weights
 
-    idx, bones = _bones(heads, tails, present)
-    bones = _with_length(bones, height)
-    welded, wfaces, inverse = _welded(vertices, faces, 1e-6 * height)
+    idx, bones, (welded, wfaces, inverse) = _segments_and_welded(
+        vertices, faces, heads, tails, present, height
+    )
     out = np.zeros((len(vertices), NUM_BONES))
     out[:, idx] = bone_heat_weights(welded, wfaces, bones[:, 0], bones[:, 1])[inverse]
     return out
@@ -202,10 +216,10 @@ def blender_weights(
     exe = shutil.which("blender")
     if exe is None:
         raise BaselineUnavailable("blender is not installed")
-    idx, bones = _bones(heads, tails, present)
-    bones = _with_length(bones, height)
+    idx, bones, (welded, wfaces, inverse) = _segments_and_welded(
+        vertices, faces, heads, tails, present, height
+    )
     parent = np.array([int(np.nonzero(idx == PARENTS[b])[0][0]) if PARENTS[b] in idx else -1 for b in idx])
-    welded, wfaces, inverse = _welded(vertices, faces, 1e-6 * height)
     script = Path(__file__).with_name("blender_weights.py")
     with tempfile.TemporaryDirectory() as tmp:
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
