@@ -1,15 +1,15 @@
 """Bone-heat blend weights (Baran & Popović 2007, the method behind Blender's automatic weights).
 
-Every bone is a heat source on the surface: a vertex is heated by the bone(s) nearest to
-it that it can *see* (the segment from the vertex to the bone does not cross the mesh),
-with strength ``1 / d²``; heat then diffuses over the surface. For bone ``b`` the weights
-solve the screened Poisson equation
+Every bone is a heat source on the surface: a vertex is heated by its nearest bone(s),
+with strength ``1 / d²``, where it can *see* them (the segment from the vertex to the
+bone crosses no face), and not at all where it cannot; heat then diffuses over the
+surface. For bone ``b`` the weights solve the screened Poisson equation
 
     (-L + M H) w_b = M H p_b,
 
 ``L`` the cotangent Laplacian, ``M`` the lumped (barycentric) vertex areas, ``H`` the
-diagonal heat strengths and ``p_b`` the indicator of the vertices whose nearest visible
-bone is ``b``. The system is symmetric positive definite per connected part with any
+diagonal heat strengths and ``p_b`` the share of bone ``b`` among the vertex's heating
+bones. The system is symmetric positive definite per connected part with any
 heat, so one sparse factorisation serves all bones.
 
 Uses scipy (sparse solve) and trimesh with rtree (visibility rays): neither is a core
@@ -132,10 +132,9 @@ def bone_heat_weights(
     away = vertices[:, None, :] - closest
     cosine = np.einsum("nkd,nd->nk", away, _vertex_normals(vertices, faces)) / np.maximum(dist, 1e-12)
     dist = dist / (0.5 * (cosine + 1.001))
-    # As in Blender: the sources of a vertex are the bones at (about) its distance to the
-    # *nearest* bone that it can see. When the nearest bone is hidden, it gets no heat of
-    # its own and takes its weights from its neighbours, which keeps e.g. a sleeve's cuff
-    # on the forearm whose surface it continues rather than on the hand bone beside it.
+    # As in Blender: the sources of a vertex are its nearest bone and those tied with it,
+    # where it sees them. A vertex whose nearest bone is hidden gets no heat of its own and
+    # takes its weights from its neighbours (it is not handed to the next visible bone).
     nearest = dist.min(1)
     source = dist <= nearest[:, None] * (1.0 + TIE_MARGIN) + 1e-12
     adjacency = sparse.coo_matrix(
