@@ -17,18 +17,22 @@ def tube() -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
 
 
+def grid(lo: float, hi: float, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """A square grid in the XY-parameter plane: (nx*ny, 2) points, (F, 3) triangles whose
+    normal is +Y once the parameters are laid out as (x, 0, y)."""
+    g = np.stack(np.meshgrid(np.linspace(lo, hi, nx), np.linspace(lo, hi, ny), indexing="ij"), -1)
+    p = (np.arange(nx - 1)[:, None] * ny + np.arange(ny - 1)[None]).ravel()
+    faces = np.concatenate([np.stack([p, p + 1, p + ny], 1), np.stack([p + 1, p + ny + 1, p + ny], 1)])
+    return g.reshape(-1, 2), faces
+
+
 def test_laplacian_is_symmetric_and_exact_on_linear_functions():
-    g = np.stack(np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1, 7), indexing="ij"), -1).reshape(-1, 2)
+    g, faces = grid(0.0, 1.0, 9, 7)
     rng = np.random.default_rng(0)
     inner = np.all((g > 1e-9) & (g < 1 - 1e-9), axis=1)  # the border stays straight
     g[inner] += rng.uniform(-0.02, 0.02, (inner.sum(), 2))
     verts = np.concatenate([g, np.zeros((len(g), 1))], 1)
-    faces = []
-    for i in range(8):
-        for j in range(6):
-            p = i * 7 + j
-            faces += [[p, p + 7, p + 1], [p + 1, p + 7, p + 8]]
-    lap, mass = _laplacian(verts, np.array(faces))
+    lap, mass = _laplacian(verts, faces)
     assert abs(lap - lap.T).max() < 1e-12
     np.testing.assert_allclose(lap @ np.ones(len(verts)), 0.0, atol=1e-12)
     # The cotangent Laplacian of a linear function vanishes at interior vertices.
@@ -58,16 +62,8 @@ def test_a_bone_in_front_of_the_surface_does_not_heat_it():
     """A one-sided plate facing +Y between two bones: the one in front of it is nearer but
     outside the body it bounds, so the one behind it takes it, as in Blender (a shell is
     weighted to the bone it wraps, not to a bone beside it)."""
-    g = np.stack(
-        np.meshgrid(np.linspace(-0.5, 0.5, 11), np.linspace(-0.5, 0.5, 11), indexing="ij"), -1
-    ).reshape(-1, 2)
+    g, faces = grid(-0.5, 0.5, 11, 11)
     verts = np.stack([g[:, 0], np.zeros(len(g)), g[:, 1]], 1)
-    faces = []
-    for i in range(10):
-        for j in range(10):
-            p = i * 11 + j
-            faces += [[p, p + 1, p + 11], [p + 1, p + 12, p + 11]]
-    faces = np.array(faces)
     normal = np.cross(verts[faces[0, 1]] - verts[faces[0, 0]], verts[faces[0, 2]] - verts[faces[0, 0]])
     assert normal[1] > 0
     heads = np.array([[-1.0, 0.2, 0.0], [-1.0, -0.3, 0.0]])

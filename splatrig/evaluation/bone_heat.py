@@ -20,23 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .metrics import closest_on_segments
+
 #: Bones within this relative margin of a vertex's nearest-bone distance tie with the
 #: nearest (e.g. at a joint) and share its heat.
 TIE_MARGIN = 1e-2
 #: Faint weights are cut as Blender cuts them (:func:`_limited`), then rows renormalised.
 WEIGHT_KEEP, WEIGHT_CUT = 0.05, 0.025
-
-
-def segment_distance(
-    points: np.ndarray, heads: np.ndarray, tails: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Distance (n, k) from each point (n, 3) to each segment (k heads and tails, (k, 3)),
-    and the closest points on the segments (n, k, 3)."""
-    ab = tails - heads
-    denom = np.einsum("kd,kd->k", ab, ab)
-    t = np.einsum("nkd,kd->nk", points[:, None, :] - heads[None], ab) / np.where(denom > 0, denom, 1.0)
-    closest = heads[None] + np.clip(np.where(denom > 0, t, 0.0), 0.0, 1.0)[..., None] * ab[None]
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1), closest
 
 
 def _laplacian(vertices: np.ndarray, faces: np.ndarray):  # noqa: ANN202 (scipy types)
@@ -125,11 +115,12 @@ def bone_heat_weights(
     from scipy.sparse.linalg import splu
 
     n = len(vertices)
-    dist, closest = segment_distance(vertices, heads, tails)
+    closest = closest_on_segments(vertices, np.stack([heads, tails], 1))
+    away = vertices[:, None, :] - closest  # (V, B, 3) from each bone to the vertex
+    dist = np.linalg.norm(away, axis=-1)
     # Blender's distance: a bone on the outer side of the surface (the vertex normal
     # points towards it) counts as farther, up to 2000 times when straight ahead, since
     # a vertex's own bones lie inside the body (behind it).
-    away = vertices[:, None, :] - closest
     cosine = np.einsum("nkd,nd->nk", away, _vertex_normals(vertices, faces)) / np.maximum(dist, 1e-12)
     dist = dist / (0.5 * (cosine + 1.001))
     # As in Blender: the sources of a vertex are its nearest bone and those tied with it,

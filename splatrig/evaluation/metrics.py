@@ -32,16 +32,20 @@ def cd_j2j(pred: np.ndarray, gt: np.ndarray) -> float:
     return 0.5 * float(_nearest(pred, gt).mean() + _nearest(gt, pred).mean())
 
 
-def point_segment_distance(points: np.ndarray, bones: np.ndarray) -> np.ndarray:
-    """(n, k) exact Euclidean distance from each point (n, 3) to each segment (k, 2, 3)."""
+def closest_on_segments(points: np.ndarray, bones: np.ndarray) -> np.ndarray:
+    """(n, k, 3) the point of each segment (k, 2, 3) closest to each point (n, 3)."""
     a, b = bones[:, 0], bones[:, 1]
     ab = b - a
     denom = np.einsum("kd,kd->k", ab, ab)
     ap = points[:, None, :] - a[None]
     t = np.einsum("nkd,kd->nk", ap, ab) / np.where(denom > 0, denom, 1.0)
     t = np.clip(np.where(denom > 0, t, 0.0), 0.0, 1.0)
-    closest = a[None] + t[..., None] * ab[None]
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1)
+    return a[None] + t[..., None] * ab[None]
+
+
+def point_segment_distance(points: np.ndarray, bones: np.ndarray) -> np.ndarray:
+    """(n, k) exact Euclidean distance from each point (n, 3) to each segment (k, 2, 3)."""
+    return np.linalg.norm(points[:, None, :] - closest_on_segments(points, bones), axis=-1)
 
 
 def cd_j2b(
