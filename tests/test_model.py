@@ -26,7 +26,7 @@ from splatrig.model.infer import (
 )
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
 from splatrig.model.losses import pose_to_rest_points
-from splatrig.model.network import BoneOutputs, NetConfig, RigModel, StageConfig
+from splatrig.model.network import POSED_HEAD, POSED_TAIL, BoneOutputs, NetConfig, RigModel, StageConfig
 from splatrig.model.postprocess import densify, postprocess
 from splatrig.model.targets import TRAIN_AUGMENT, Augment, make_targets
 from splatrig.model.train import TrainStep, critic_batch
@@ -178,6 +178,37 @@ def test_train_step_updates_only_its_part(part, capsules):
         "critic": {"critic"},
     }[part]
     assert learned == expect
+
+
+def test_own_skeleton_feeds_the_weight_decoder_the_free_running_bones(capsules):
+    torch.manual_seed(0)
+    model = RigModel(TINY)
+    step = TrainStep(model, own_skeleton=True)
+    t = make_targets(capsules, 256, 256, TRAIN_AUGMENT)
+    seen = {}
+    decode, context = model.fine.weights.forward, model.fine.weights.context
+
+    def spy(points, normals, heads, tails, ctx):
+        seen["heads"], seen["tails"] = heads, tails
+        return decode(points, normals, heads, tails, ctx)
+
+    def spy_context(latents, bone_tokens):
+        seen["tokens"] = bone_tokens
+        return context(latents, bone_tokens)
+
+    model.fine.weights.forward, model.fine.weights.context = spy, spy_context
+    terms = step(t)
+    assert {"weights", "joints"} <= set(terms)
+    with torch.no_grad():
+        _, tokens, free = model.fine(t.points, t.normals)
+    # The skeleton and the bone tokens are those inference would give the decoder.
+    torch.testing.assert_close(seen["heads"], free[..., POSED_HEAD])
+    torch.testing.assert_close(seen["tails"], free[..., POSED_TAIL])
+    torch.testing.assert_close(seen["tokens"].detach(), tokens)
+    assert seen["tokens"].requires_grad and not seen["heads"].requires_grad
+    assert not torch.allclose(seen["heads"], t.bones[..., POSED_HEAD], atol=1e-2)
+    with pytest.raises(ValueError, match="own_skeleton"):
+        TrainStep(model, part="weights", own_skeleton=True)
 
 
 def test_critic_batch_labels_match_the_turn_of_each_copy(capsules):

@@ -96,16 +96,24 @@ class TrainStep(nn.Module):
     the network itself predicts (so it absorbs the bone decoder's errors instead of
     trusting segment distances that are off by a few percent); or ``"critic"``, the frame
     critic alone on the frozen fine encoder (:func:`critic_batch`).
+
+    ``own_skeleton`` (with ``"all"``) has the weight decoder learn, as with ``"weights"``, on
+    the skeleton and bone tokens of a free-running bone pass (as at inference) instead of
+    the noisy true skeleton, while the bone decoder's own losses stay teacher-forced: a
+    fine-tune of the whole network then keeps the decoder suited to the bones it will get.
     """
 
     PARTS = ("all", "coarse", "weights", "critic")
 
-    def __init__(self, model: RigModel, part: str = "all") -> None:
+    def __init__(self, model: RigModel, part: str = "all", own_skeleton: bool = False) -> None:
         super().__init__()
         if part not in self.PARTS:
             raise ValueError(f"part must be one of {self.PARTS}, not {part!r}")
+        if own_skeleton and part != "all":
+            raise ValueError(f"own_skeleton applies to part 'all' only, not {part!r}")
         self.model = model
         self.part = part
+        self.own_skeleton = own_skeleton
         if part == "critic" and model.critic is None:
             model.cfg = dataclasses.replace(model.cfg, critic=True)
             model.critic = FrameCritic(model.cfg.fine.width, model.cfg.fine.heads).to(
@@ -136,7 +144,16 @@ class TrainStep(nn.Module):
         else:
             teacher = t.bones + PARENT_NOISE * torch.randn_like(t.bones)
             lat, tokens, out = fine(t.points, t.normals, teacher=teacher)
-            skeleton = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
+            if self.own_skeleton:
+                with torch.no_grad():
+                    free = fine.bones(lat)[1]
+                # The inference tokens, as one pass given the predicted parents: no gradient
+                # runs from the weight loss back through the levels into the bone predictions
+                # (with that path the joints drifted, 1.16 -> 1.4-1.7 % in 8 minutes).
+                tokens = fine.bones(lat, teacher=free)[0]
+                skeleton = free[..., :6]
+            else:
+                skeleton = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
         ctx = fine.weights.context(lat, tokens)
         logits = fine.weights(t.points, t.normals, skeleton[..., POSED_HEAD], skeleton[..., POSED_TAIL], ctx)
         with torch.autocast(t.points.device.type, enabled=False):  # losses in fp32
@@ -232,6 +249,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="what learns: everything, the coarse stage alone, the weight decoder alone "
         "(on the network's own predicted skeleton), or the frame critic alone (added if missing)",
     )
+    p.add_argument(
+        "--own-skeleton",
+        action="store_true",
+        help="with --part all: the weight decoder learns on the bones the network predicts "
+        "free-running (as at inference), not on the noisy true ones",
+    )
     return p.parse_args(argv)
 
 
@@ -269,7 +292,7 @@ def main(argv: list[str] | None = None) -> None:
             state = {k: notes.get(k, v) for k, v in state.items()}
     else:
         model = RigModel(NetConfig.from_json(args.config) if args.config else NetConfig()).to(device)
-    step_fn = TrainStep(model, part=args.part)
+    step_fn = TrainStep(model, part=args.part, own_skeleton=args.own_skeleton)
     cfg = model.cfg  # after TrainStep, which may add the critic
     trained = [q for q in model.parameters() if q.requires_grad]
     opt = torch.optim.AdamW(trained, lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
