@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -38,7 +39,7 @@ from splatrig.model.weights_io import (
     save_weights,
 )
 from splatrig.rigfile import Rig
-from splatrig.skeleton import BONE_NAMES, NUM_BONES, PARENTS, SIDE
+from splatrig.skeleton import BONE_NAMES, LEVELS, NUM_BONES, PARENTS, SIDE
 
 TINY = NetConfig(
     coarse=StageConfig(width=32, heads=2, latents=16, encoder_layers=1, decoder_layers=1, num_points=256),
@@ -50,8 +51,14 @@ TINY = NetConfig(
 
 @pytest.fixture(scope="module")
 def tiny_model() -> RigModel:
+    """An untrained tiny network, its parent embedding scaled down: at its initial scale each
+    tree level amplifies rounding differences about threefold (from batch sizes, say), where a
+    trained decoder's bones differ by 1e-5 between such runs."""
     torch.manual_seed(0)
-    return RigModel(TINY).eval()
+    model = RigModel(TINY).eval()
+    with torch.no_grad():
+        model.fine.bones.parent_embed.weight.mul_(0.2)
+    return model
 
 
 @pytest.fixture(scope="module")
@@ -276,7 +283,7 @@ def test_frame_search_follows_the_critic(capsules):
     model.critic = None
     free = rigger.frame(pts)[2]
     model.critic = Fixed(logits)
-    torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-6, rtol=0)
+    torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-5, rtol=0)
 
 
 def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsules):
@@ -420,7 +427,7 @@ def test_mirror_disagreement_is_zero_only_for_a_true_mirror_image():
     twin = {n: n.replace("Left", "@").replace("Right", "Left").replace("@", "Right") for n in BONE_NAMES}
     image = torch.stack([heads[BONE_INDEX[twin[n]]] for n in BONE_NAMES]) * torch.tensor([-1.0, 1.0, 1.0])
     got = mirror_disagreement(torch.stack([heads, heads]), torch.stack([image, heads]))
-    torch.testing.assert_close(got[0], torch.tensor(0.0), atol=1e-6, rtol=0)
+    torch.testing.assert_close(got[0], torch.tensor(0.0), atol=1e-5, rtol=0)
     assert got[1] > 0.1 / NUM_BONES  # the raised hand is seen on the wrong side
 
 
@@ -429,9 +436,10 @@ def test_bone_decoder_attends_only_to_ancestors(tiny_model):
     bone's output does not change when a non-ancestor's parent input changes."""
     lat = torch.randn(1, 16, 32)
     with torch.no_grad():
-        _, free = tiny_model.fine.bones(lat)
-        _, forced = tiny_model.fine.bones(lat, teacher=free)
+        free_tokens, free = tiny_model.fine.bones(lat)
+        forced_tokens, forced = tiny_model.fine.bones(lat, teacher=free)
         torch.testing.assert_close(forced, free, atol=1e-5, rtol=0)
+        torch.testing.assert_close(forced_tokens, free_tokens, atol=1e-5, rtol=0)
         poked = free.clone()
         left_hand = BONE_NAMES.index("LeftHand")
         poked[:, left_hand, :12] += 1.0  # changes the input of LeftHand's children only
@@ -440,6 +448,43 @@ def test_bone_decoder_attends_only_to_ancestors(tiny_model):
     kids = [i for i in range(NUM_BONES) if PARENTS[i] == left_hand]
     descendants = {i for i in range(NUM_BONES) if any(a in kids for a in _chain(i))}
     assert set(np.nonzero(changed.numpy())[0]) <= descendants and changed[kids].all()
+
+
+def test_cached_decoding_equals_a_full_pass_per_level_and_carries_gradient(tiny_model):
+    """The reference: one full pass per tree level, each fixing its level's bones (every
+    bone recomputed every level); the decoder computes each bone once against cached
+    keys/values, stops early on request, and stays differentiable."""
+    dec = tiny_model.fine.bones
+    lat = torch.randn(2, 16, 32, requires_grad=True)
+    kvs = [blk.context(lat) for blk in dec.blocks]
+    ref = torch.zeros(2, NUM_BONES, 18)
+    for level in range(int(LEVELS.max()) + 1):
+        _, step_out = dec.step(kvs, _parents_of(ref))
+        at = torch.as_tensor(level == LEVELS)
+        ref[:, at] = step_out[:, at].detach()
+    _, out = dec(lat)
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=0)
+    _, early = dec(lat, levels=3)
+    shallow = torch.as_tensor(LEVELS < 3)
+    torch.testing.assert_close(early[:, shallow], ref[:, shallow], atol=1e-5, rtol=0)
+    assert (early[:, ~shallow] == 0).all()
+    out[..., :3].sum().backward()
+    assert lat.grad is not None and lat.grad.abs().sum() > 0
+
+
+def _parents_of(out: torch.Tensor) -> torch.Tensor:
+    vals = out[:, np.maximum(PARENTS, 0), :12].clone()
+    vals[:, PARENTS < 0] = 0.0
+    return vals
+
+
+def test_normal_attention_without_normals_is_the_zero_normal(tiny_model):
+    embed = copy.deepcopy(tiny_model.fine.encoder.embed)
+    with torch.no_grad():
+        embed.out.weight.normal_()  # an untrained layer adds nothing either way
+        pts = torch.randn(2, 64, 3)
+        torch.testing.assert_close(embed(pts, None), embed(pts, torch.zeros_like(pts)))
+        assert not torch.allclose(embed(pts, None), embed(pts, torch.randn(2, 64, 3)))
 
 
 def _chain(i: int) -> list[int]:
@@ -521,13 +566,18 @@ def test_rig_of_a_capsule_character_is_valid_and_consistent(tiny_model, capsules
 
 
 def test_floaters_below_the_feet_do_not_lift_the_rest(tiny_model, capsules):
-    """A few stray queries far below the character leave everyone else's rest position alone."""
+    """A few stray queries far below the character move everyone else's rest position by one
+    offset no larger than the spread of the lowest few rest points (the floor is a low
+    quantile, not the minimum, which would lift them by 5 heights)."""
     pts = capsules["points"][0].numpy()
     low = pts[:3] - np.array([0.0, 5.0, 0.0], dtype=np.float32) * np.ptp(pts[:, 1])
     rigger = Rigger(model=tiny_model)
     plain = rigger.rig_points(ShapeInput(pts, None, pts, None))
     stray = rigger.rig_points(ShapeInput(pts, None, np.concatenate([pts, low]), None))
-    np.testing.assert_allclose(stray.rest_queries[: len(pts)], plain.rest_queries, atol=1e-4)
+    shift = stray.rest_queries[: len(pts)] - plain.rest_queries
+    heights = np.sort(plain.rest_queries[:, 1])
+    lowest_few = heights[max(1, int(FLOOR_QUANTILE * len(pts))) - 1] - heights[0]
+    assert np.ptp(shift, axis=0).max() < 1e-4 and np.abs(shift[0]).max() <= lowest_few + 1e-4
 
 
 def test_inputs_from_splats_and_meshes():

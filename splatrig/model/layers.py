@@ -90,15 +90,22 @@ class Block(nn.Module):
         """Keys/values of the cross-attention context (compute once, reuse per chunk)."""
         return self.cross.keys_values(self.nc(ctx))
 
+    def self_keys_values(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys/values that the rows ``x`` (B, Q, C) give the self-attention, to cache."""
+        return self.self_attn.keys_values(self.n1(x))
+
     def forward(
         self,
         x: torch.Tensor,
         ctx: torch.Tensor | None = None,
         mask: torch.Tensor | None = None,
         kv: tuple[torch.Tensor, torch.Tensor] | None = None,
+        self_kv: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
+        """``self_kv``: the self-attention's keys/values (B, H, K, C / H) when ``x`` holds
+        only some of the rows they come from (incremental decoding; ``mask`` (Q, K))."""
         if self.self_attn is not None:
-            x = x + self.self_attn(self.n1(x), mask=mask)
+            x = x + self.self_attn(self.n1(x), mask=mask, kv=self_kv)
         if self.cross is not None:
             x = x + self.cross(self.n2(x), kv=kv if kv is not None else self.context(ctx))
         return x + self.mlp(self.n3(x))
@@ -123,15 +130,17 @@ class NormalAttention(nn.Module):
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
 
-    def forward(self, points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3), (B, N, 3) -> (B, N, C)."""
+    def forward(self, points: torch.Tensor, normals: torch.Tensor | None) -> torch.Tensor:
+        """(B, N, 3), normals (B, N, 3) or None (no normals: the zero vector) -> (B, N, C)."""
         e_p = self.pos(self.encoding(points))
-        e_n = self.nrm(self.encoding(normals))
+        # Without normals every point's normal token is the same one, embedded once.
+        e_n = self.nrm(self.encoding(points.new_zeros(1, 1, 3) if normals is None else normals))
         b, n, c = e_p.shape
         h, d = self.heads, c // self.heads
-        tokens = torch.stack([e_p, e_n], dim=2)  # (B, N, 2, C)
-        k, v = self.kv(tokens).view(b, n, 2, 2, h, d).unbind(3)
-        q = self.q(e_p).view(b, n, 1, h, d)
-        att = ((q * k).sum(-1) / math.sqrt(d)).softmax(dim=2)  # (B, N, 2, H)
-        o = (att[..., None] * v).sum(2).reshape(b, n, c)
-        return e_p + self.out(o)
+        k_p, v_p = self.kv(e_p).view(b, n, 2, h, d).unbind(2)
+        k_n, v_n = self.kv(e_n).view(*e_n.shape[:2], 2, h, d).unbind(2)
+        q = self.q(e_p).view(b, n, h, d)
+        logits = torch.stack([(q * k_p).sum(-1), (q * k_n).sum(-1)], dim=-1) / math.sqrt(d)
+        att = logits.softmax(dim=-1)[..., None]  # (B, N, H, 2, 1): the point against its normal
+        o = att[..., 0, :] * v_p + att[..., 1, :] * v_n
+        return e_p + self.out(o.reshape(b, n, c))

@@ -125,7 +125,7 @@ class ShapeEncoder(nn.Module):
     def embed_points(self, points: torch.Tensor, normals: torch.Tensor | None) -> torch.Tensor:
         """(B, N, 3) [+ normals (B, N, 3)] -> (B, N, C)."""
         if self.use_normals:
-            return self.embed(points, torch.zeros_like(points) if normals is None else normals)
+            return self.embed(points, normals)
         return self.embed(self.encoding(points))
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
@@ -180,13 +180,28 @@ class BoneDecoder(nn.Module):
         self.norm = nn.LayerNorm(cfg.width)
         self.head = nn.Linear(cfg.width, BONE_OUT)
         self.register_buffer("mask", ancestor_mask(), persistent=False)
+        self.register_buffer("level", torch.as_tensor(LEVELS), persistent=False)
         self.register_buffer("bias", torch.tensor((0.0,) * 12 + _IDENTITY_6D), persistent=False)
 
-    def step(self, kvs: list, parents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """One pass given parent values (B, 52, 12) -> tokens (B, 52, C), outputs (B, 52, 18)."""
+    def step(
+        self, kvs: list, parents: torch.Tensor, rows: torch.Tensor | None = None, cache: list | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One pass given parent values (B, 52, 12) -> tokens (B, 52, C), outputs (B, 52, 18).
+
+        With ``rows`` (R,) and ``cache`` (one (keys, values) pair per block, None at first),
+        only those bones -> (B, R, C), (B, R, 18): they attend to the cached keys/values of
+        the bones decoded before them, and their own are added to ``cache`` (in place).
+        """
         x = self.query + self.parent_embed(self.encoding(parents))
-        for blk, kv in zip(self.blocks, kvs, strict=True):
-            x = blk(x, mask=self.mask, kv=kv)
+        mask = self.mask
+        if rows is not None:
+            x, mask = x[:, rows], mask[rows]
+        for i, (blk, kv) in enumerate(zip(self.blocks, kvs, strict=True)):
+            if cache is not None:  # per-head keys/values (B, H, 52, d) of the bones so far
+                old = cache[i] or (None, None)
+                new = blk.self_keys_values(x)
+                cache[i] = tuple(_place_rows(o, n, rows, dim=2) for o, n in zip(old, new, strict=True))
+            x = blk(x, mask=mask, kv=kv, self_kv=None if cache is None else cache[i])
         x = self.norm(x)
         with torch.autocast(x.device.type, enabled=False):  # coordinates in fp32
             return x, self.head(x.float()) + self.bias
@@ -204,14 +219,30 @@ class BoneDecoder(nn.Module):
         kvs = [blk.context(latents) for blk in self.blocks]
         if teacher is not None:
             return self.step(kvs, parent_values(teacher))
+        # A bone's token depends only on its own and its ancestors' parent values, which are
+        # all final once its level is reached; so each level's bones are computed once, at
+        # their level, attending to the cached keys/values of the bones before them (as a
+        # language model caches its past). The result is the fixed point of :meth:`step`:
+        # one more pass given these outputs as parents returns them (tests).
         b = latents.shape[0]
         out = torch.zeros(b, NUM_BONES, BONE_OUT, device=latents.device)
-        bone_level = torch.as_tensor(LEVELS, device=latents.device)
+        tokens, cache = None, [None] * len(self.blocks)
         for level in range(levels):
-            tokens, step_out = self.step(kvs, parent_values(out).to(latents.dtype))
-            at = bone_level == level
-            out[:, at] = step_out[:, at]
+            rows = torch.nonzero(self.level == level)[:, 0]
+            x, step_out = self.step(kvs, parent_values(out).to(latents.dtype), rows, cache)
+            out = out.index_copy(1, rows, step_out)
+            tokens = _place_rows(tokens, x, rows)
         return tokens, out
+
+
+def _place_rows(
+    full: torch.Tensor | None, part: torch.Tensor, rows: torch.Tensor, dim: int = 1
+) -> torch.Tensor:
+    """``full`` (zeros if None; 52 bones along ``dim``) with the bones ``rows`` set to ``part``;
+    out of place, so that autograd can run through decoding."""
+    if full is None:
+        full = part.new_zeros(part.shape[:dim] + (NUM_BONES,) + part.shape[dim + 1 :])
+    return full.index_copy(dim, rows, part)
 
 
 class WeightDecoder(nn.Module):
@@ -244,7 +275,7 @@ class WeightDecoder(nn.Module):
     ) -> torch.Tensor:
         """(B, Q, 3) query points (+ normals) and posed segments (B, 52, 3) -> logits (B, Q, 52)."""
         seg = segment_features(points.float(), heads.float(), tails.float())
-        h = self.embed(points, torch.zeros_like(points) if normals is None else normals)
+        h = self.embed(points, normals)
         h = h + self.skeleton(seg.flatten(-2).to(h.dtype))
         h = self.latent_block(h, kv=context[0])
         h = self.bone_block(h, kv=context[1])
