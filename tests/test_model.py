@@ -478,13 +478,34 @@ def _parents_of(out: torch.Tensor) -> torch.Tensor:
     return vals
 
 
-def test_normal_attention_without_normals_is_the_zero_normal(tiny_model):
+def _normal_attention_reference(embed, points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+    """Each point's query attends over two tokens, its position's and its normal's embedding."""
+    e_p, e_n = embed.pos(embed.encoding(points)), embed.nrm(embed.encoding(normals))
+    out = []
+    for tokens, q in zip(torch.stack([e_p, e_n], dim=2).unbind(1), embed.q(e_p).unbind(1), strict=True):
+        k, v = embed.kv(tokens).chunk(2, dim=-1)  # (B, 2, C) each
+        heads = [
+            (torch.softmax((qh[:, None] * kh).sum(-1) / math.sqrt(kh.shape[-1]), dim=1)[..., None] * vh).sum(
+                1
+            )
+            for qh, kh, vh in zip(
+                q.chunk(embed.heads, -1), k.chunk(embed.heads, -1), v.chunk(embed.heads, -1), strict=True
+            )
+        ]
+        out.append(torch.cat(heads, dim=-1))
+    return e_p + embed.out(torch.stack(out, dim=1))
+
+
+def test_normal_attention_matches_the_reference_and_none_is_the_zero_normal(tiny_model):
     embed = copy.deepcopy(tiny_model.fine.encoder.embed)
     with torch.no_grad():
         embed.out.weight.normal_()  # an untrained layer adds nothing either way
-        pts = torch.randn(2, 64, 3)
-        torch.testing.assert_close(embed(pts, None), embed(pts, torch.zeros_like(pts)))
-        assert not torch.allclose(embed(pts, None), embed(pts, torch.randn(2, 64, 3)))
+        pts, nrm = torch.randn(2, 64, 3), torch.nn.functional.normalize(torch.randn(2, 64, 3), dim=-1)
+        torch.testing.assert_close(embed(pts, nrm), _normal_attention_reference(embed, pts, nrm))
+        torch.testing.assert_close(
+            embed(pts, None), _normal_attention_reference(embed, pts, torch.zeros_like(pts))
+        )
+        assert not torch.allclose(embed(pts, None), embed(pts, nrm))
 
 
 def _chain(i: int) -> list[int]:

@@ -132,15 +132,24 @@ class NormalAttention(nn.Module):
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None) -> torch.Tensor:
         """(B, N, 3), normals (B, N, 3) or None (no normals: the zero vector) -> (B, N, C)."""
-        e_p = self.pos(self.encoding(points))
+        f_p = self.encoding(points)
         # Without normals every point's normal token is the same one, embedded once.
-        e_n = self.nrm(self.encoding(points.new_zeros(1, 1, 3) if normals is None else normals))
+        f_n = self.encoding(points.new_zeros(1, 1, 3) if normals is None else normals)
+        e_p = self.pos(f_p)
         b, n, c = e_p.shape
         h, d = self.heads, c // self.heads
-        k_p, v_p = self.kv(e_p).view(b, n, 2, h, d).unbind(2)
-        k_n, v_n = self.kv(e_n).view(*e_n.shape[:2], 2, h, d).unbind(2)
-        q = self.q(e_p).view(b, n, h, d)
+        # Queries, keys and values read the embeddings only through linear maps, so they are
+        # taken straight from the 51 Fourier features by the composed maps (the same values,
+        # a fraction of the multiply-adds of going through the C-wide embeddings).
+        k_p, v_p = F.linear(f_p, *_composed(self.kv, self.pos)).view(b, n, 2, h, d).unbind(2)
+        k_n, v_n = F.linear(f_n, *_composed(self.kv, self.nrm)).view(*f_n.shape[:2], 2, h, d).unbind(2)
+        q = F.linear(f_p, *_composed(self.q, self.pos)).view(b, n, h, d)
         logits = torch.stack([(q * k_p).sum(-1), (q * k_n).sum(-1)], dim=-1) / math.sqrt(d)
         att = logits.softmax(dim=-1)[..., None]  # (B, N, H, 2, 1): the point against its normal
         o = att[..., 0, :] * v_p + att[..., 1, :] * v_n
         return e_p + self.out(o.reshape(b, n, c))
+
+
+def _composed(outer: nn.Linear, inner: nn.Linear) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weight and bias of ``outer(inner(x))`` as one linear map."""
+    return outer.weight @ inner.weight, outer.weight @ inner.bias + outer.bias
