@@ -283,7 +283,7 @@ def test_frame_search_follows_the_critic(capsules):
     model.critic = None
     free = rigger.frame(pts)[2]
     model.critic = Fixed(logits)
-    torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-5, rtol=0)
+    torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-6, rtol=0)
 
 
 def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsules):
@@ -427,7 +427,7 @@ def test_mirror_disagreement_is_zero_only_for_a_true_mirror_image():
     twin = {n: n.replace("Left", "@").replace("Right", "Left").replace("@", "Right") for n in BONE_NAMES}
     image = torch.stack([heads[BONE_INDEX[twin[n]]] for n in BONE_NAMES]) * torch.tensor([-1.0, 1.0, 1.0])
     got = mirror_disagreement(torch.stack([heads, heads]), torch.stack([image, heads]))
-    torch.testing.assert_close(got[0], torch.tensor(0.0), atol=1e-5, rtol=0)
+    torch.testing.assert_close(got[0], torch.tensor(0.0), atol=1e-6, rtol=0)
     assert got[1] > 0.1 / NUM_BONES  # the raised hand is seen on the wrong side
 
 
