@@ -27,7 +27,15 @@ from splatrig.model.infer import (
 )
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
 from splatrig.model.losses import pose_to_rest_points
-from splatrig.model.network import POSED_HEAD, POSED_TAIL, BoneOutputs, NetConfig, RigModel, StageConfig
+from splatrig.model.network import (
+    POSED_HEAD,
+    POSED_TAIL,
+    BoneOutputs,
+    NetConfig,
+    RigModel,
+    StageConfig,
+    parent_values,
+)
 from splatrig.model.postprocess import densify, postprocess
 from splatrig.model.targets import TRAIN_AUGMENT, Augment, make_targets
 from splatrig.model.train import TrainStep, critic_batch
@@ -39,7 +47,7 @@ from splatrig.model.weights_io import (
     save_weights,
 )
 from splatrig.rigfile import Rig
-from splatrig.skeleton import BONE_NAMES, LEVELS, NUM_BONES, PARENTS, SIDE
+from splatrig.skeleton import BONE_NAMES, LEVELS, NUM_BONES, NUM_LEVELS, PARENTS, SIDE
 
 TINY = NetConfig(
     coarse=StageConfig(width=32, heads=2, latents=16, encoder_layers=1, decoder_layers=1, num_points=256),
@@ -453,29 +461,24 @@ def test_bone_decoder_attends_only_to_ancestors(tiny_model):
 def test_cached_decoding_equals_a_full_pass_per_level_and_carries_gradient(tiny_model):
     """The reference: one full pass per tree level, each fixing its level's bones (every
     bone recomputed every level); the decoder computes each bone once against cached
-    keys/values, stops early on request, and stays differentiable."""
-    dec = tiny_model.fine.bones
-    lat = torch.randn(2, 16, 32, requires_grad=True)
+    keys/values, stops early on request, and stays differentiable. In float64: along a chain
+    of 11 levels float32 rounding grows to about 2e-5."""
+    dec = copy.deepcopy(tiny_model.fine.bones).double()
+    lat = torch.randn(2, 16, 32, dtype=torch.float64, requires_grad=True)
     kvs = [blk.context(lat) for blk in dec.blocks]
-    ref = torch.zeros(2, NUM_BONES, 18)
-    for level in range(int(LEVELS.max()) + 1):
-        _, step_out = dec.step(kvs, _parents_of(ref))
+    ref = torch.zeros(2, NUM_BONES, 18, dtype=torch.float64)
+    for level in range(NUM_LEVELS):
+        _, step_out = dec.step(kvs, parent_values(ref))
         at = torch.as_tensor(level == LEVELS)
         ref[:, at] = step_out[:, at].detach()
     _, out = dec(lat)
-    torch.testing.assert_close(out, ref, atol=1e-5, rtol=0)
+    torch.testing.assert_close(out, ref, atol=1e-9, rtol=0)
     _, early = dec(lat, levels=3)
     shallow = torch.as_tensor(LEVELS < 3)
-    torch.testing.assert_close(early[:, shallow], ref[:, shallow], atol=1e-5, rtol=0)
+    torch.testing.assert_close(early[:, shallow], ref[:, shallow], atol=1e-9, rtol=0)
     assert (early[:, ~shallow] == 0).all()
     out[..., :3].sum().backward()
     assert lat.grad is not None and lat.grad.abs().sum() > 0
-
-
-def _parents_of(out: torch.Tensor) -> torch.Tensor:
-    vals = out[:, np.maximum(PARENTS, 0), :12].clone()
-    vals[:, PARENTS < 0] = 0.0
-    return vals
 
 
 def _normal_attention_reference(embed, points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:

@@ -23,6 +23,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -180,7 +181,10 @@ class BoneDecoder(nn.Module):
         self.norm = nn.LayerNorm(cfg.width)
         self.head = nn.Linear(cfg.width, BONE_OUT)
         self.register_buffer("mask", ancestor_mask(), persistent=False)
-        self.register_buffer("level", torch.as_tensor(LEVELS), persistent=False)
+        # The bones sorted by tree level, level i's at by_level[level_starts[i] : level_starts[i + 1]]:
+        # a slice, with no device sync to find them.
+        self.register_buffer("by_level", torch.as_tensor(np.argsort(LEVELS, kind="stable")), persistent=False)
+        self.level_starts = [0, *np.cumsum(np.bincount(LEVELS)).tolist()]
         self.register_buffer("bias", torch.tensor((0.0,) * 12 + _IDENTITY_6D), persistent=False)
 
     def step(
@@ -192,10 +196,10 @@ class BoneDecoder(nn.Module):
         only those bones -> (B, R, C), (B, R, 18): they attend to the cached keys/values of
         the bones decoded before them, and their own are added to ``cache`` (in place).
         """
-        x = self.query + self.parent_embed(self.encoding(parents))
-        mask = self.mask
+        query, mask = self.query, self.mask
         if rows is not None:
-            x, mask = x[:, rows], mask[rows]
+            query, mask, parents = query[rows], mask[rows], parents[:, rows]
+        x = query + self.parent_embed(self.encoding(parents))
         for i, (blk, kv) in enumerate(zip(self.blocks, kvs, strict=True)):
             if cache is not None:  # per-head keys/values (B, H, 52, d) of the bones so far
                 old = cache[i] or (None, None)
@@ -203,8 +207,8 @@ class BoneDecoder(nn.Module):
                 cache[i] = tuple(_place_rows(o, n, rows, dim=2) for o, n in zip(old, new, strict=True))
             x = blk(x, mask=mask, kv=kv, self_kv=None if cache is None else cache[i])
         x = self.norm(x)
-        with torch.autocast(x.device.type, enabled=False):  # coordinates in fp32
-            return x, self.head(x.float()) + self.bias
+        with torch.autocast(x.device.type, enabled=False):  # coordinates in the weights' precision
+            return x, self.head(x.to(self.head.weight.dtype)) + self.bias
 
     def forward(
         self, latents: torch.Tensor, teacher: torch.Tensor | None = None, levels: int = NUM_LEVELS
@@ -225,10 +229,10 @@ class BoneDecoder(nn.Module):
         # language model caches its past). The result is the fixed point of :meth:`step`:
         # one more pass given these outputs as parents returns them (tests).
         b = latents.shape[0]
-        out = torch.zeros(b, NUM_BONES, BONE_OUT, device=latents.device)
+        out = torch.zeros(b, NUM_BONES, BONE_OUT, device=latents.device, dtype=self.head.weight.dtype)
         tokens, cache = None, [None] * len(self.blocks)
         for level in range(levels):
-            rows = torch.nonzero(self.level == level)[:, 0]
+            rows = self.by_level[self.level_starts[level] : self.level_starts[level + 1]]
             x, step_out = self.step(kvs, parent_values(out).to(latents.dtype), rows, cache)
             out = out.index_copy(1, rows, step_out)
             tokens = _place_rows(tokens, x, rows)
