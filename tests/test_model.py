@@ -16,6 +16,7 @@ import torch
 from capsule_character import capsule_batch
 
 from splatrig.model import geometry as G
+from splatrig.model import infer
 from splatrig.model.infer import (
     FLOOR_QUANTILE,
     FORWARD_TOLERANCE,
@@ -72,6 +73,22 @@ def tiny_model() -> RigModel:
 @pytest.fixture(scope="module")
 def capsules() -> dict[str, torch.Tensor]:
     return capsule_batch(2, 2048, seed=5)
+
+
+def test_farthest_point_sample_is_the_same_for_the_points_moved_rigidly():
+    # The frame search and the mirror pass reuse one sample for every frame of the same
+    # points: exactly for a reflection (negation is exact), up to near-ties for a rotation.
+    pts = torch.randn(2, 600, 3) * torch.tensor([3.0, 2.0, 1.0])
+    idx = G.farthest_point_indices(pts, 64)
+    assert all(len(set(r.tolist())) == 64 for r in idx)  # 64 distinct points
+    assert torch.equal(G.farthest_point_indices(pts * torch.tensor([-1.0, 1.0, 1.0]), 64), idx)
+    rot = G.random_rotation(2, torch.Generator().manual_seed(2))
+    moved = G.farthest_point_indices(2.5 * pts @ rot.transpose(1, 2) + 1.0, 64)
+    assert (moved == idx).float().mean() > 0.95
+    # Farthest: each new point is the one farthest from those taken before it.
+    d = torch.cdist(pts[0], pts[0])
+    for k in range(1, 64):
+        assert d[:, idx[0, :k]].amin(1).argmax() == idx[0, k]
 
 
 def test_pca_frame_turns_with_the_points():
@@ -299,7 +316,8 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
     pts = capsules["points"][1]
     shape = ShapeInput(pts.numpy(), None, pts.numpy(), None)
     up, forward = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
-    coarse_m = rigger._coarse(rigger._prepare(shape, 0, None, None)[0], 0)[2]  # the hints do not change it
+    # The coarse frame (the hints do not change it).
+    coarse_m = rigger._coarse(rigger._prepare(shape, 0, None, None)[0], 0)[2].detach()
     for hints in ({}, {"up": up}, {"up": up, "forward": forward}):
         centre, scale, m, heads = rigger.frame(pts, **{k: torch.tensor(v).float() for k, v in hints.items()})
         cands = rigger.candidates(shape, **hints)
@@ -310,8 +328,10 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         if not cands.coarse[best]:  # the coarse frame keeps the coarse stage's rough heads
             torch.testing.assert_close(cands.heads[best], heads)
         torch.testing.assert_close(cands.centre, centre)
-        # The MIRROR_TOP best fits, best first; with no tie-breakers the best fit wins.
+        # The MIRROR_TOP best fits, best first; with no tie-breakers the best fit wins (one
+        # pass here: the tiny network's sample is smaller than SEARCH_POINTS).
         assert (cands.fit[cands.top].diff() >= 0).all()
+        torch.testing.assert_close(cands.top_fit, cands.fit[cands.top])
         assert int(cands.top[cands.score(0.0, 0.0, 0.0).argmin()]) == int(cands.fit.argmin())
         # The coarse term is each top frame's rotation angle to the coarse frame, over pi:
         # 0 for the coarse frame itself, 1 for a half turn; weighted heavily, it picks the
@@ -329,6 +349,33 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         # Candidate heads in the input frame, taken back through each frame, are the heads.
         back = ((cands.heads_in_input() - centre) / scale) @ cands.frames.transpose(1, 2)
         torch.testing.assert_close(back, cands.heads, atol=1e-4, rtol=0)
+
+
+def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_model, capsules, monkeypatch):
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][0].numpy()
+    shape = ShapeInput(pts, None, pts, None)
+    full = rigger.candidates(shape)  # the tiny network's 256 points in one pass
+    monkeypatch.setattr(infer, "SEARCH_POINTS", 64)
+    two = rigger.candidates(shape)
+    assert len(two.frames) > infer.PRESELECT_ABOVE
+    # The first pass (64 points) ranks every candidate; its MIRROR_TOP best go on.
+    rest = torch.ones(len(two.frames), dtype=torch.bool)
+    rest[two.top] = False
+    assert two.fit[two.top].max() <= two.fit[rest].min()
+    assert (two.fit - full.fit).abs().max() > 1e-3  # it did run on fewer points
+    # Those are scored, and their heads kept, as in one pass over all the points.
+    torch.testing.assert_close(two.top_fit, full.fit[two.top], atol=1e-5, rtol=0)
+    torch.testing.assert_close(two.heads[two.top], full.heads[two.top], atol=1e-5, rtol=0)
+    # Where both have a candidate in their top, its tie-breakers agree.
+    both = [(k, full.top.tolist().index(t)) for k, t in enumerate(two.top.tolist()) if t in full.top]
+    assert len(both) >= 3
+    for term in ("disagree", "inconsistent", "to_coarse"):
+        for k, j in both:
+            torch.testing.assert_close(getattr(two, term)[k], getattr(full, term)[j], atol=1e-5, rtol=0)
+    # With an up hint (13 candidates) there is one pass on all the points.
+    hinted = rigger.candidates(shape, up=np.array([0.0, 1.0, 0.0]))
+    torch.testing.assert_close(hinted.top_fit, hinted.fit[hinted.top])
 
 
 def test_upright_frames_keep_the_up_axis_and_step_the_yaw():

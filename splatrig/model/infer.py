@@ -68,6 +68,16 @@ FINE_SAMPLES = 4
 #: held-out T/A-pose meshes backwards).
 MIRROR_TOP = 6
 MIRROR_WEIGHT = 0.4
+#: With more candidates than ``PRESELECT_ABOVE`` (the 25 of a search with no hint), a first
+#: pass on ``SEARCH_POINTS`` of the fine stage's points finds the ``MIRROR_TOP`` best fits,
+#: and only those run again on all the points, which score them. With fewer candidates (13
+#: with an up hint) that would cost more than it saves: a 1,024-point pass takes about 55 %
+#: of a 4,096-point one on the 2-core CPU. With no hint it put the same cases right (within
+#: 10 % of height) as one pass on all points, 20 of 32 real ones and 56 of 60 held-out factory
+#: ones, and one more factory splat set, in 18-28 % less time; a search on 1,024 points alone
+#: put 2 fewer real cases right, with no hint and with +Y (model card, session 25).
+PRESELECT_ABOVE = 16
+SEARCH_POINTS = 1024
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
 #: favourite is ruled out.
 CRITIC_MARGIN = 1.0
@@ -162,9 +172,11 @@ class FrameCandidates:
     ``centre`` (3,), ``scale`` (): the input's normalisation (input units); ``frames``
     (K, 3, 3): normalised input -> candidate working frame; ``coarse`` (K,) bool:
     the coarse stage's own frame; ``heads`` (K, 52, 3): the fine stage's posed bone heads in
-    each frame (normalised units); ``fit`` (K,): mean distance from a point to its nearest
-    predicted bone segment (inf where the critic vetoes); ``top`` (T,): the T = MIRROR_TOP
-    best fits; ``disagree``, ``inconsistent``, ``to_coarse`` (T,): their mirror
+    each frame (normalised units; the ``top`` ones from the pass on all points); ``fit``
+    (K,): mean distance from a point to its nearest predicted bone segment (inf where the
+    critic vetoes), from the first pass (``PRESELECT_ABOVE``); ``top`` (T,): the
+    T = MIRROR_TOP best fits; ``top_fit`` (T,): their fit on all the points (``fit[top]``
+    where there was one pass); ``disagree``, ``inconsistent``, ``to_coarse`` (T,): their mirror
     disagreement, pose inconsistency (radians) and angle to the coarse stage's frame
     (radians / pi), which need not be a candidate (an up hint can rule it out); zero with a
     forward hint.
@@ -177,6 +189,7 @@ class FrameCandidates:
     heads: torch.Tensor
     fit: torch.Tensor
     top: torch.Tensor
+    top_fit: torch.Tensor
     disagree: torch.Tensor
     inconsistent: torch.Tensor
     to_coarse: torch.Tensor
@@ -189,7 +202,7 @@ class FrameCandidates:
     ) -> torch.Tensor:
         """(T,) the score of the ``top`` candidates (lower is better)."""
         return (
-            self.fit[self.top]
+            self.top_fit
             + mirror_weight * self.disagree
             + consistency_weight * self.inconsistent
             + coarse_weight * self.to_coarse
@@ -265,6 +278,8 @@ class Rigger:
         does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
         the ``MIRROR_TOP`` best, and their angle to the coarse frame (``COARSE_WEIGHT``).
+        Among many candidates a first pass on fewer points finds those best fits, which
+        are then scored on all the points (``PRESELECT_ABOVE``).
         Every candidate comes from the shape itself, so the result turns with the input
         (equivariance). An ``up`` hint (3,) (the input frame's unit up direction, when the
         user knows it) replaces the axis turns by 12 yaws about it
@@ -357,26 +372,36 @@ class Rigger:
         frames = torch.cat([coarse[None], turns])
         kept = torch.nonzero(admissible(frames, up, forward))[:, 0]  # the turns always keep to them
         frames = frames[kept]
-        x = ((sample - centre) / scale)[None] @ frames.transpose(1, 2)  # (K, n, 3)
-        with self.amp:
-            lat, _, out = self.search_model.fine(x, None)
-            critic = None if self.search_model.critic is None else self.search_model.critic(lat).float()
-        bones = BoneOutputs.from_raw(out.float())
-        fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
+        norm = (sample - centre) / scale
+        encoder = self.search_model.fine.encoder
+        # The candidates are the same points turned, so one farthest-point sample (rigid
+        # invariant) serves them all, and every frame is judged on the same latent points.
+        first = norm[:SEARCH_POINTS] if len(frames) > PRESELECT_ABOVE else norm
+        x = first[None] @ frames.transpose(1, 2)  # (K, n, 3)
+        index = encoder.latent_index(first[None])
+        bones, fit, critic = self._skeletons(x, index)
         if critic is not None:
             # The critic vetoes only frames it calls wrong *and* scores well below its
             # favourite (lying down, mostly); it is far less sure of front against back,
             # so the skeleton fit decides among the rest.
             vetoed = (critic < 0) & (critic < critic.max() - CRITIC_MARGIN)
             fit = torch.where(vetoed, torch.inf, fit)
+        top = fit.argsort()[:MIRROR_TOP]
+        heads = bones.posed_heads
+        if len(first) < len(norm):  # the best fits again, on all the points
+            x, index = norm[None] @ frames[top].transpose(1, 2), encoder.latent_index(norm[None])
+            bones, top_fit, _ = self._skeletons(x, index)
+            heads = heads.index_copy(0, top, bones.posed_heads)
+        else:
+            x, bones, top_fit = x[top], bones[top], fit[top]
         # Mirror check of the best fits: in the right frame the network's skeleton of the
         # input mirrored left-right (x -> -x) is the mirror image of its skeleton, bones
         # swapped side for side; upside down or lying, where the mirror plane is wrong, the
         # two disagree. With the pose inconsistency, a tie-breaker between frames of
-        # near-equal fit.
-        top = fit.argsort()[:MIRROR_TOP]
+        # near-equal fit. A reflection keeps the farthest-point sample exactly.
         with self.amp:
-            mirrored = BoneOutputs.from_raw(self.search_model.fine(x[top] * MIRROR_X.to(x), None)[2].float())
+            out = self.search_model.fine(x * MIRROR_X.to(x), None, latent_index=index.expand(len(top), -1))[2]
+        mirrored = BoneOutputs.from_raw(out.float())
         # Told the facing, the user overrules the coarse stage's view of it.
         to_coarse = (
             rotation_angle(frames[top] @ coarse.transpose(0, 1)) / np.pi
@@ -388,13 +413,27 @@ class Rigger:
             scale=scale,
             frames=frames,
             coarse=kept == 0,
-            heads=bones.posed_heads,
+            heads=heads,
             fit=fit,
             top=top,
-            disagree=mirror_disagreement(bones.posed_heads[top], mirrored.posed_heads),
-            inconsistent=pose_inconsistency(bones)[top],
+            top_fit=top_fit,
+            disagree=mirror_disagreement(bones.posed_heads, mirrored.posed_heads),
+            inconsistent=pose_inconsistency(bones),
             to_coarse=to_coarse,
         )
+
+    def _skeletons(
+        self, x: torch.Tensor, index: torch.Tensor
+    ) -> tuple[BoneOutputs, torch.Tensor, torch.Tensor | None]:
+        """The search network's skeleton in each of K frames of the same (K, n, 3) points, with
+        their (1, M) farthest-point sample ``index``; its fit (K,): the mean distance from
+        every 4th point to its nearest bone segment; the critic's logits (K,) if it has one."""
+        with self.amp:
+            lat, _, out = self.search_model.fine(x, None, latent_index=index.expand(len(x), -1))
+            critic = None if self.search_model.critic is None else self.search_model.critic(lat).float()
+        bones = BoneOutputs.from_raw(out.float())
+        fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
+        return bones, fit, critic
 
     @torch.no_grad()
     def fine(
@@ -421,13 +460,15 @@ class Rigger:
         ).to(pts_w.device)
         x = pts_w[idx]
         nx = None if nrm_w is None else nrm_w[idx]
+        index = self.model.fine.encoder.latent_index(x)
         if mirror:
-            # The very same points, reflected: the mirror pass sees exactly the mirror image.
+            # The very same points, reflected: the mirror pass sees exactly the mirror image
+            # (and a reflection keeps the farthest-point sample exactly).
             s = MIRROR_X.to(x)
-            x = torch.cat([x, x * s])
+            x, index = torch.cat([x, x * s]), torch.cat([index, index])
             nx = None if nx is None else torch.cat([nx, nx * s])
         with self.amp:
-            return self.model.fine(x, nx, levels=levels)
+            return self.model.fine(x, nx, levels=levels, latent_index=index)
 
     @torch.no_grad()
     def bones(

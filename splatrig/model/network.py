@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import torch
@@ -129,15 +129,26 @@ class ShapeEncoder(nn.Module):
             return self.embed(points, normals)
         return self.embed(self.encoding(points))
 
-    def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
-        """(B, N, 3) -> (B, M, C) latents."""
+    def forward(
+        self,
+        points: torch.Tensor,
+        normals: torch.Tensor | None = None,
+        latent_index: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(B, N, 3) -> (B, M, C) latents. ``latent_index`` (B, M): the points' farthest-point
+        sample where the caller has it already (the same points moved rigidly give the same)."""
         tokens = self.embed_points(points, normals)
-        with torch.no_grad():
-            idx = farthest_point_indices(points.float(), self.cfg.latents)
-        lat = self.cross(gather_points(tokens, idx), ctx=tokens)
+        if latent_index is None:
+            latent_index = self.latent_index(points)
+        lat = self.cross(gather_points(tokens, latent_index), ctx=tokens)
         for blk in self.trunk:
             lat = blk(lat)
         return self.norm(lat)
+
+    @torch.no_grad()
+    def latent_index(self, points: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3) -> (B, M) indices of the latent points: a farthest-point sample."""
+        return farthest_point_indices(points.float(), self.cfg.latents)
 
 
 class CoarseNet(nn.Module):
@@ -303,9 +314,11 @@ class FineNet(nn.Module):
         normals: torch.Tensor | None,
         teacher: torch.Tensor | None = None,
         levels: int = NUM_LEVELS,
+        latent_index: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """-> (latents (B, M, C), bone tokens (B, 52, C), bone outputs (B, 52, 18))."""
-        lat = self.encoder(points, normals)
+        """-> (latents (B, M, C), bone tokens (B, 52, C), bone outputs (B, 52, 18));
+        ``latent_index``: see :meth:`ShapeEncoder.forward`."""
+        lat = self.encoder(points, normals, latent_index)
         tokens, out = self.bones(lat, teacher, levels)
         return lat, tokens, out
 
@@ -361,6 +374,10 @@ class BoneOutputs:
             out[..., REST_TAIL],
             rotation_from_6d(out[..., ROT6D]),
         )
+
+    def __getitem__(self, index: torch.Tensor | slice) -> BoneOutputs:
+        """The predictions of the batch entries ``index``."""
+        return BoneOutputs(*(getattr(self, f.name)[index] for f in fields(self)))
 
     def mirrored(self) -> BoneOutputs:
         """The bones of the shape's mirror image (x -> -x): positions by
