@@ -379,8 +379,10 @@ class Rigger:
         first = norm[:SEARCH_POINTS] if len(frames) > PRESELECT_ABOVE else norm
         x = first[None] @ frames.transpose(1, 2)  # (K, n, 3)
         index = encoder.latent_index(first[None])
-        bones, fit, critic = self._skeletons(x, index)
-        if critic is not None:
+        lat, bones, fit = self._skeletons(x, index)
+        if self.search_model.critic is not None:
+            with self.amp:
+                critic = self.search_model.critic(lat).float()
             # The critic vetoes only frames it calls wrong *and* scores well below its
             # favourite (lying down, mostly); it is far less sure of front against back,
             # so the skeleton fit decides among the rest.
@@ -390,7 +392,7 @@ class Rigger:
         heads = bones.posed_heads
         if len(first) < len(norm):  # the best fits again, on all the points
             x, index = norm[None] @ frames[top].transpose(1, 2), encoder.latent_index(norm[None])
-            bones, top_fit, _ = self._skeletons(x, index)
+            _, bones, top_fit = self._skeletons(x, index)
             heads = heads.index_copy(0, top, bones.posed_heads)
         else:
             x, bones, top_fit = x[top], bones[top], fit[top]
@@ -424,16 +426,15 @@ class Rigger:
 
     def _skeletons(
         self, x: torch.Tensor, index: torch.Tensor
-    ) -> tuple[BoneOutputs, torch.Tensor, torch.Tensor | None]:
-        """The search network's skeleton in each of K frames of the same (K, n, 3) points, with
-        their (1, M) farthest-point sample ``index``; its fit (K,): the mean distance from
-        every 4th point to its nearest bone segment; the critic's logits (K,) if it has one."""
+    ) -> tuple[torch.Tensor, BoneOutputs, torch.Tensor]:
+        """The search network's latents (K, M, C) and skeleton in each of K frames of the same
+        (K, n, 3) points, with their (1, M) farthest-point sample ``index``, and its fit (K,):
+        the mean distance from every 4th point to its nearest bone segment."""
         with self.amp:
             lat, _, out = self.search_model.fine(x, None, latent_index=index.expand(len(x), -1))
-            critic = None if self.search_model.critic is None else self.search_model.critic(lat).float()
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
-        return bones, fit, critic
+        return lat, bones, fit
 
     @torch.no_grad()
     def fine(
