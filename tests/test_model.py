@@ -355,10 +355,18 @@ def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_
     rigger = Rigger(model=tiny_model)
     pts = capsules["points"][0].numpy()
     shape = ShapeInput(pts, None, pts, None)
-    full = rigger.candidates(shape)  # the tiny network's 256 points in one pass
+    full = rigger.candidates(shape)  # the tiny network's 256 points and 16 latents in one pass
     monkeypatch.setattr(infer, "SEARCH_POINTS", 64)
+    monkeypatch.setattr(infer, "SEARCH_LATENTS", 8)
+    encoder = rigger.search_model.fine.encoder
+    passes = []  # (points, latents) of each farthest-point sample the search draws
+    sample = encoder.latent_index
+    monkeypatch.setattr(
+        encoder, "latent_index", lambda p, n=None: passes.append((p.shape[1], n)) or sample(p, n)
+    )
     two = rigger.candidates(shape)
     assert len(two.frames) > infer.PRESELECT_ABOVE
+    assert passes == [(64, 8), (256, None)]  # the first pass on fewer points and latents, then all
     # The first pass (64 points) ranks every candidate; its MIRROR_TOP best go on.
     rest = torch.ones(len(two.frames), dtype=torch.bool)
     rest[two.top] = False
@@ -373,8 +381,10 @@ def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_
     for term in ("disagree", "inconsistent", "to_coarse"):
         for k, j in both:
             torch.testing.assert_close(getattr(two, term)[k], getattr(full, term)[j], atol=1e-5, rtol=0)
-    # With an up hint (13 candidates) there is one pass on all the points.
+    # With an up hint (13 candidates) there is one pass on all the points and latents.
+    passes.clear()
     hinted = rigger.candidates(shape, up=np.array([0.0, 1.0, 0.0]))
+    assert passes == [(256, None)]
     torch.testing.assert_close(hinted.top_fit, hinted.fit[hinted.top])
 
 

@@ -69,15 +69,19 @@ FINE_SAMPLES = 4
 MIRROR_TOP = 6
 MIRROR_WEIGHT = 0.4
 #: With more candidates than ``PRESELECT_ABOVE`` (the 25 of a search with no hint), a first
-#: pass on ``SEARCH_POINTS`` of the fine stage's points finds the ``MIRROR_TOP`` best fits,
-#: and only those run again on all the points, which score them. With fewer candidates (13
-#: with an up hint) that would cost more than it saves: a 1,024-point pass takes about 55 %
-#: of a 4,096-point one on the 2-core CPU. With no hint it put the same cases right (within
-#: 10 % of height) as one pass on all points, 20 of 32 real ones and 56 of 60 held-out factory
-#: ones, and one more factory splat set, in 18-28 % less time; a search on 1,024 points alone
-#: put 2 fewer real cases right, with no hint and with +Y (model card, session 25).
+#: pass on ``SEARCH_POINTS`` of the fine stage's points, summarised by ``SEARCH_LATENTS``
+#: latent points (at most the network's own number, 256), finds the ``MIRROR_TOP`` best fits,
+#: and only those run again on all the points and latents, which score them. With fewer
+#: candidates (13 with an up hint) that would cost more than it saves: a 1,024-point pass
+#: took about 55 % of a 4,096-point one on the 2-core CPU. With no hint it put the same cases
+#: right (within 10 % of height) as one pass on all points, 20 of 32 real ones and 56 of 60
+#: held-out factory ones, and one more factory splat set, in 18-28 % less time; a search on
+#: 1,024 points alone put 2 fewer real cases right, with no hint and with +Y (model card,
+#: session 25). Its 128 latents (not 256) then kept the pick of all 60 factory cases and 31
+#: of the 32 real ones, and put the 32nd right, in 17-22 % less search time (session 26).
 PRESELECT_ABOVE = 16
 SEARCH_POINTS = 1024
+SEARCH_LATENTS = 128
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
 #: favourite is ruled out.
 CRITIC_MARGIN = 1.0
@@ -175,11 +179,11 @@ class FrameCandidates:
     each frame (normalised units; the ``top`` ones from the pass on all points); ``fit``
     (K,): mean distance from a point to its nearest predicted bone segment (inf where the
     critic vetoes), from the first pass (``PRESELECT_ABOVE``); ``top`` (T,): the
-    T = MIRROR_TOP best fits; ``top_fit`` (T,): their fit on all the points (``fit[top]``
-    where there was one pass); ``disagree``, ``inconsistent``, ``to_coarse`` (T,): their mirror
-    disagreement, pose inconsistency (radians) and angle to the coarse stage's frame
-    (radians / pi), which need not be a candidate (an up hint can rule it out); zero with a
-    forward hint.
+    T = MIRROR_TOP best fits; ``top_fit`` (T,): their fit on all the points and latents
+    (``fit[top]`` where there was one pass; inf where the critic vetoes); ``disagree``,
+    ``inconsistent``, ``to_coarse`` (T,): their mirror disagreement, pose inconsistency
+    (radians) and angle to the coarse stage's frame (radians / pi), which need not be a
+    candidate (an up hint can rule it out); zero with a forward hint.
     """
 
     centre: torch.Tensor
@@ -278,8 +282,8 @@ class Rigger:
         does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
         the ``MIRROR_TOP`` best, and their angle to the coarse frame (``COARSE_WEIGHT``).
-        Among many candidates a first pass on fewer points finds those best fits, which
-        are then scored on all the points (``PRESELECT_ABOVE``).
+        Among many candidates a first pass on fewer points and latents finds those best fits,
+        which are then scored on all of them (``PRESELECT_ABOVE``).
         Every candidate comes from the shape itself, so the result turns with the input
         (equivariance). An ``up`` hint (3,) (the input frame's unit up direction, when the
         user knows it) replaces the axis turns by 12 yaws about it
@@ -376,9 +380,11 @@ class Rigger:
         encoder = self.search_model.fine.encoder
         # The candidates are the same points turned, so one farthest-point sample (rigid
         # invariant) serves them all, and every frame is judged on the same latent points.
-        first = norm[:SEARCH_POINTS] if len(frames) > PRESELECT_ABOVE else norm
+        preselect = len(frames) > PRESELECT_ABOVE
+        first = norm[:SEARCH_POINTS] if preselect else norm
+        latents = min(SEARCH_LATENTS, encoder.cfg.latents) if preselect else None
         x = first[None] @ frames.transpose(1, 2)  # (K, n, 3)
-        index = encoder.latent_index(first[None])
+        index = encoder.latent_index(first[None], latents)
         lat, bones, fit = self._skeletons(x, index)
         if self.search_model.critic is not None:
             with self.amp:
@@ -390,9 +396,10 @@ class Rigger:
             fit = torch.where(vetoed, torch.inf, fit)
         top = fit.argsort()[:MIRROR_TOP]
         heads = bones.posed_heads
-        if len(first) < len(norm):  # the best fits again, on all the points
+        if preselect:  # the best fits again, on all the points and latents
             x, index = norm[None] @ frames[top].transpose(1, 2), encoder.latent_index(norm[None])
             _, bones, top_fit = self._skeletons(x, index)
+            top_fit = torch.where(fit[top].isinf(), fit[top], top_fit)  # the critic's vetoes stand
             heads = heads.index_copy(0, top, bones.posed_heads)
         else:
             x, bones, top_fit = x[top], bones[top], fit[top]

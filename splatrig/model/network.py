@@ -146,9 +146,10 @@ class ShapeEncoder(nn.Module):
         return self.norm(lat)
 
     @torch.no_grad()
-    def latent_index(self, points: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3) -> (B, M) indices of the latent points: a farthest-point sample."""
-        return farthest_point_indices(points.float(), self.cfg.latents)
+    def latent_index(self, points: torch.Tensor, count: int | None = None) -> torch.Tensor:
+        """(B, N, 3) -> (B, M) indices of the latent points: a farthest-point sample of M =
+        ``count`` points (default: the configured number)."""
+        return farthest_point_indices(points.float(), count or self.cfg.latents)
 
 
 class CoarseNet(nn.Module):
