@@ -750,9 +750,14 @@ def test_search_network_finds_the_frame_the_rig_network_the_bones(capsules):
     both = Rigger(model=rig_net, search_model=search_net)
     assert Rigger(model=rig_net).search_model is rig_net  # one network given: it does both
     pts = capsules["points"][0]
-    for a, b in zip(both.frame(pts), Rigger(model=search_net).frame(pts), strict=True):
+    centre, scale, m, rough = both.frame(pts)
+    for a, b in zip((centre, scale, m), Rigger(model=search_net).frame(pts)[:3], strict=True):
         torch.testing.assert_close(a, b)
-    assert not torch.allclose(both.frame(pts)[3], Rigger(model=rig_net).frame(pts)[3])
+    # The rough heads (hand cubes, normal anchors) are the rig network's, in the picked frame,
+    # from its fine stage on the search's point sample.
+    x = (((both._coarse(pts, 0)[5] - centre) / scale) @ m.T)[None]
+    torch.testing.assert_close(rough, BoneOutputs.from_raw(rig_net.fine(x, None)[2]).posed_heads[0])
+    assert not torch.allclose(rough, Rigger(model=search_net).frame(pts)[3])
     hands = pts[:2].clone()
     got, want = both.bones(pts, None, hands)[2], Rigger(model=rig_net).bones(pts, None, hands)[2]
     torch.testing.assert_close(got.posed_heads, want.posed_heads)

@@ -293,17 +293,25 @@ class Rigger:
         it keeps to the hints (:func:`admissible`).
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
-        bone heads (52, 3) in W.
+        bone heads (52, 3) in W, which centre the hand cubes and orient the normals. Where the
+        rig network is not the search network, they are the rig network's: its fine stage on
+        the search's point sample in the picked frame (uniform, no normals). It is the later
+        release and finds the hands better: in the true frame its rough heads took the joint
+        error of 32 held-out meshes from 1.41 to 1.22 % (48 other meshes 1.63 -> 1.57 %, 16
+        splat sets 1.65 -> 1.63 %), mostly on characters whose hand cube had missed a hand
+        (model card, session 30).
         """
         _require_up(up, forward)
         centre, scale, m, rough, pca, sample = self._coarse(points, seed)
-        if not search:
-            return centre, scale, m, rough
-        cands = self._candidates(sample, centre, scale, m, pca, up, forward)
-        best = cands.best()
-        if cands.coarse[best]:
-            return centre, scale, m, rough
-        return centre, scale, cands.frames[best], cands.heads[best]
+        if search:
+            cands = self._candidates(sample, centre, scale, m, pca, up, forward)
+            best = cands.best()
+            if not cands.coarse[best]:
+                m, rough = cands.frames[best], cands.heads[best]
+        if self.model is not self.search_model:
+            x = (((sample - centre) / scale) @ m.transpose(0, 1))[None]
+            rough = self._skeletons(x, self.model.fine.encoder.latent_index(x), self.model)[1].posed_heads[0]
+        return centre, scale, m, rough
 
     @torch.no_grad()
     def candidates(
@@ -432,13 +440,14 @@ class Rigger:
         )
 
     def _skeletons(
-        self, x: torch.Tensor, index: torch.Tensor
+        self, x: torch.Tensor, index: torch.Tensor, model: RigModel | None = None
     ) -> tuple[torch.Tensor, BoneOutputs, torch.Tensor]:
-        """The search network's latents (K, M, C) and skeleton in each of K frames of the same
-        (K, n, 3) points, with their (1, M) farthest-point sample ``index``, and its fit (K,):
-        the mean distance from every 4th point to its nearest bone segment."""
+        """The latents (K, M, C) and skeleton of ``model`` (default: the search network) in each
+        of K frames of the same (K, n, 3) points, with their (1, M) farthest-point sample
+        ``index``, and its fit (K,): the mean distance from every 4th point to its nearest
+        bone segment."""
         with self.amp:
-            lat, _, out = self.search_model.fine(x, None, latent_index=index.expand(len(x), -1))
+            lat, _, out = (model or self.search_model).fine(x, None, latent_index=index.expand(len(x), -1))
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
         return lat, bones, fit
