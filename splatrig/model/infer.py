@@ -227,6 +227,12 @@ def _require_up(up: object | None, forward: object | None) -> None:
         raise ValueError("a forward hint needs an up hint (conventions.forward_hint)")
 
 
+def to_frame(x: torch.Tensor, centre: torch.Tensor, scale: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
+    """(N, 3) input points -> the frame ``rot`` (3, 3) of :meth:`Rigger.frame`'s normalised
+    input (centred on ``centre`` (3,), divided by ``scale``)."""
+    return ((x - centre) / scale) @ rot.transpose(0, 1)
+
+
 def _tensor(a: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
     return None if a is None else torch.as_tensor(np.ascontiguousarray(a, dtype=np.float32), device=device)
 
@@ -309,7 +315,7 @@ class Rigger:
             if not cands.coarse[best]:
                 m, rough = cands.frames[best], cands.heads[best]
         if self.model is not self.search_model:
-            x = (((sample - centre) / scale) @ m.transpose(0, 1))[None]
+            x = to_frame(sample, centre, scale, m)[None]
             rough = self._skeletons(x, self.model.fine.encoder.latent_index(x), self.model)[1].posed_heads[0]
         return centre, scale, m, rough
 
@@ -564,11 +570,8 @@ class Rigger:
         pts, nrm, up_t, fw_t = self._prepare(shape, seed, up, forward)
         centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t)
 
-        def to_w(x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
-            return ((x - centre) / scale) @ rot.transpose(0, 1)
-
         anchors = torch.cat([rough, 0.5 * (rough + rough[torch.as_tensor(PARENTS).clamp_min(0)])])
-        pts_w = to_w(pts, m)
+        pts_w = to_frame(pts, centre, scale, m)
         nrm_w = None if nrm is None else nrm @ m.transpose(0, 1)
         if nrm_w is not None and not shape.oriented:
             nrm_w = orient_normals(pts_w, nrm_w, anchors)
@@ -583,7 +586,7 @@ class Rigger:
         lat, tokens, bones = self.bones(pts_w, nrm_w, hands, seed, mirror, samples)
 
         q = _tensor(shape.queries, dev)
-        q_w = to_w(q, m)
+        q_w = to_frame(q, centre, scale, m)
         qn = _tensor(shape.query_normals, dev)
         qn_w = None if qn is None else qn @ m.transpose(0, 1)
         if qn_w is not None and not shape.oriented:
