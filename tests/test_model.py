@@ -23,6 +23,7 @@ from splatrig.model.infer import (
     Rigger,
     ShapeInput,
     admissible,
+    even_subset,
     mirror_disagreement,
     pose_inconsistency,
 )
@@ -309,6 +310,49 @@ def test_frame_search_follows_the_critic(capsules):
     free = rigger.frame(pts)[2]
     model.critic = Fixed(logits)
     torch.testing.assert_close(rigger.frame(pts)[2], free, atol=1e-6, rtol=0)
+
+
+def test_even_subset_evens_out_the_density():
+    # A square whose left half holds 9 times the points of its right half.
+    gen = torch.Generator().manual_seed(1)
+    half = torch.tensor([0.5, 1.0, 0.0])
+    dense = torch.rand(9000, 3, generator=gen) * half
+    sparse = torch.rand(1000, 3, generator=gen) * half + torch.tensor([0.5, 0.0, 0.0])
+    pts = torch.cat([dense, sparse])
+    idx = even_subset(pts, 800, seed=3)
+    assert len(set(idx.tolist())) == len(idx)  # distinct points
+    assert 700 <= len(idx) <= 800  # about as many as asked, never more
+    left = int((pts[idx, 0] < 0.5).sum())
+    assert 0.8 < left / (len(idx) - left) < 1.25  # even, where the input was 9 : 1
+    assert torch.equal(even_subset(pts, 800, seed=3), idx)  # seeded
+    assert not torch.equal(even_subset(pts, 800, seed=4), idx)
+    assert torch.equal(even_subset(pts[:500], 800), torch.arange(500))  # few points: all of them
+
+
+def test_an_even_subset_of_splat_centres_sets_the_frame_normalisation(tiny_model, capsules):
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][0].numpy()
+    seen = []
+    frame = rigger.frame
+    rigger.frame = lambda points, *a: seen.append((points, a[-1])) or frame(points, *a)
+    for uniform in (True, False):
+        rigger.rig_points(ShapeInput(pts, None, pts, None, uniform=uniform))
+    (mesh, no_subset), (splats, subset) = seen
+    assert no_subset is None  # a mesh's samples are area-uniform already
+    # The search reads all the points either way; splat centres add their even subset, as
+    # many as the rig network's fine stage reads.
+    torch.testing.assert_close(mesh, torch.as_tensor(pts))
+    torch.testing.assert_close(splats, torch.as_tensor(pts))
+    n = tiny_model.cfg.fine.num_points
+    torch.testing.assert_close(subset, torch.as_tensor(pts)[even_subset(torch.as_tensor(pts), n, 0)])
+    assert n // 2 < len(subset) <= n < len(pts)
+    # It sets the centre (and scale), in the candidates a study reads as in the rig.
+    cands = rigger.candidates(ShapeInput(pts, None, pts, None, uniform=False))
+    torch.testing.assert_close(cands.centre, subset.mean(0))
+    assert (cands.centre - torch.as_tensor(pts).mean(0)).abs().max() > 1e-4
+    from splatrig.gaussians import Gaussians
+
+    assert not shape_from_gaussians(Gaussians.from_arrays(pts)).uniform
 
 
 def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsules):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -82,6 +83,9 @@ MIRROR_WEIGHT = 0.4
 PRESELECT_ABOVE = 16
 SEARCH_POINTS = 1024
 SEARCH_LATENTS = 128
+#: Halvings (of the log cell size) by which :func:`even_subset` sizes its grid: 16 leave it
+#: within 0.02 % of the right size.
+EVEN_BISECTIONS = 16
 #: A candidate frame the critic calls wrong (logit < 0) and scores this far below its
 #: favourite is ruled out.
 CRITIC_MARGIN = 1.0
@@ -158,6 +162,10 @@ class ShapeInput:
     queries: np.ndarray  # (Q, 3)
     query_normals: np.ndarray | None  # (Q, 3)
     oriented: bool = True
+    #: Whether ``points`` are area-uniform surface samples (a mesh's). Splat centres are
+    #: not: their density follows the capture, so an even subset of them (:func:`even_subset`)
+    #: sets the normalisation and the rough skeleton (:meth:`Rigger.frame`).
+    uniform: bool = True
 
 
 @dataclass
@@ -233,6 +241,46 @@ def to_frame(x: torch.Tensor, centre: torch.Tensor, scale: torch.Tensor, rot: to
     return ((x - centre) / scale) @ rot.transpose(0, 1)
 
 
+def even_subset(points: torch.Tensor, count: int, seed: int = 0) -> torch.Tensor:
+    """Indices of about ``count`` of (S, 3) ``points`` spread evenly over the space they fill:
+    one point (a seeded random one) per occupied cell of a cubic grid, whose cell size a
+    bisection sets so that about ``count`` cells are occupied (at most ``count``, and all the
+    points when there are no more than ``count``).
+
+    Splat centres crowd where a capture saw detail and thin out elsewhere, which pulls
+    their centroid and RMS radius (the networks' normalisation) towards the crowded parts;
+    an even subset is normalised as a mesh's area-uniform samples are, and the rough skeleton
+    read from it put the hand cubes right on characters where all the centres had misled it
+    (model card, session 32).
+    """
+    n = points.shape[0]
+    if n <= count:
+        return torch.arange(n, device=points.device)
+    order = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).to(points.device)
+    p = points[order].double()
+    lo = p.amin(0)
+    extent = float((p.amax(0) - lo).max())
+
+    def cells(side: float) -> torch.Tensor:
+        """Index into ``order`` of the first point in each occupied cell of this side."""
+        g = torch.floor((p - lo) / side).long()
+        dims = g.amax(0) + 1
+        key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+        _, cell = torch.unique(key, return_inverse=True)
+        first = torch.full((int(cell.max()) + 1,), n, dtype=torch.long, device=p.device)
+        return first.scatter_reduce_(0, cell, torch.arange(n, device=p.device), "amin")
+
+    # Bisect the cell side (log scale) between one cell per point and one cell for all.
+    small, large = extent * 1e-5, extent
+    for _ in range(EVEN_BISECTIONS):
+        mid = math.sqrt(small * large)
+        if len(cells(mid)) > count:
+            small = mid
+        else:
+            large = mid
+    return order[cells(large).sort().values]
+
+
 def _tensor(a: np.ndarray | None, device: torch.device) -> torch.Tensor | None:
     return None if a is None else torch.as_tensor(np.ascontiguousarray(a, dtype=np.float32), device=device)
 
@@ -278,6 +326,7 @@ class Rigger:
         search: bool = True,
         up: torch.Tensor | None = None,
         forward: torch.Tensor | None = None,
+        even: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Coarse stage on (S, 3) shape points, checked by the fine stage.
 
@@ -306,16 +355,20 @@ class Rigger:
         error of 32 held-out meshes from 1.41 to 1.22 % (48 other meshes 1.63 -> 1.57 %, 16
         splat sets 1.65 -> 1.63 %), mostly on characters whose hand cube had missed a hand
         (model card, session 30).
+
+        ``even`` (S', 3), for points of uneven density (splat centres): an even subset of
+        them (:func:`even_subset`). It sets the centre and scale, and the rig network's
+        rough skeleton reads it; the search's candidates still come from ``points``.
         """
         _require_up(up, forward)
-        centre, scale, m, rough, pca, sample = self._coarse(points, seed)
+        centre, scale, m, rough, pca, sample = self._coarse(points, seed, even)
         if search:
             cands = self._candidates(sample, centre, scale, m, pca, up, forward)
             best = cands.best()
             if not cands.coarse[best]:
                 m, rough = cands.frames[best], cands.heads[best]
         if self.model is not self.search_model:
-            x = to_frame(sample, centre, scale, m)[None]
+            x = to_frame(sample if even is None else even, centre, scale, m)[None]
             rough = self._skeletons(x, self.model.fine.encoder.latent_index(x), self.model)[1].posed_heads[0]
         return centre, scale, m, rough
 
@@ -332,8 +385,15 @@ class Rigger:
         them; for studying and calibrating the search (``benchmarks/frame_search.py``)."""
         _require_up(up, forward)
         pts, _, up_t, fw_t = self._prepare(shape, seed, up, forward)
-        centre, scale, m, _, pca, sample = self._coarse(pts, seed)
+        centre, scale, m, _, pca, sample = self._coarse(pts, seed, self._even(shape, pts, seed))
         return self._candidates(sample, centre, scale, m, pca, up_t, fw_t)
+
+    def _even(self, shape: ShapeInput, points: torch.Tensor, seed: int) -> torch.Tensor | None:
+        """An even subset (:func:`even_subset`) of splat centres, as many as the rig network's
+        fine stage reads; None for a mesh, whose samples are area-uniform already."""
+        if shape.uniform:
+            return None
+        return points[even_subset(points, self.model.cfg.fine.num_points, seed)]
 
     def _prepare(
         self, shape: ShapeInput, seed: int, up: np.ndarray | None, forward: np.ndarray | None
@@ -354,11 +414,14 @@ class Rigger:
         )
         return pts, nrm, up_t, fw_t
 
-    def _coarse(self, points: torch.Tensor, seed: int) -> tuple[torch.Tensor, ...]:
+    def _coarse(
+        self, points: torch.Tensor, seed: int, even: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, ...]:
         """Centre (3,), scale (), coarse frame (3, 3), rough heads (52, 3) in it, PCA frame
-        (3, 3) and the fine stage's (n, 3) point sample (input units) of (S, 3) points."""
+        (3, 3) and the fine stage's (n, 3) point sample (input units) of (S, 3) points; the
+        centre and scale are those of ``even`` where given (see :meth:`frame`)."""
         gen = torch.Generator(device="cpu").manual_seed(seed)
-        centre, scale = centre_and_scale(points[None])
+        centre, scale = centre_and_scale((points if even is None else even)[None])
         order = torch.randperm(points.shape[0], generator=gen).to(points.device)
         n = self.search_model.cfg.coarse.num_points
         norm = (points[order[:n]][None] - centre[:, None]) / scale[:, None, None]
@@ -568,7 +631,7 @@ class Rigger:
         ``forward`` (3,): see :meth:`frame`; ``mirror``, ``samples``: see :meth:`bones`."""
         dev = self.device
         pts, nrm, up_t, fw_t = self._prepare(shape, seed, up, forward)
-        centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t)
+        centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t, self._even(shape, pts, seed))
 
         anchors = torch.cat([rough, 0.5 * (rough + rough[torch.as_tensor(PARENTS).clamp_min(0)])])
         pts_w = to_frame(pts, centre, scale, m)

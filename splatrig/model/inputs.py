@@ -1,8 +1,8 @@
 """What the rigging network sees of a splat set or a mesh (:class:`~splatrig.model.infer.ShapeInput`).
 
-* Splats: the centres with opacity above a threshold are the shape; every splat gets
-  weights; normals are each Gaussian's shortest axis (sign-ambiguous, oriented later
-  from the coarse skeleton).
+* Splats: the centres with opacity above a threshold are the shape (not area-uniform:
+  the frame search reads an even subset); every splat gets weights; normals are each
+  Gaussian's shortest axis (sign-ambiguous, oriented later from the coarse skeleton).
 * Meshes: area-uniform surface samples with face normals are the shape; every vertex
   gets weights, with area-weighted vertex normals.
 """
@@ -35,7 +35,7 @@ def shape_from_gaussians(g: Gaussians, opacity_threshold: float = OPACITY_THRESH
     keep = g.opacities() > opacity_threshold
     if keep.sum() < MIN_SHAPE_POINTS:
         keep[:] = True
-    return ShapeInput(g.means[keep], normals[keep], g.means, normals, oriented=False)
+    return ShapeInput(g.means[keep], normals[keep], g.means, normals, oriented=False, uniform=False)
 
 
 def shape_from_mesh(
