@@ -327,6 +327,7 @@ def test_even_subset_evens_out_the_density():
     assert torch.equal(even_subset(pts, 800, seed=3), idx)  # seeded
     assert not torch.equal(even_subset(pts, 800, seed=4), idx)
     assert torch.equal(even_subset(pts[:500], 800), torch.arange(500))  # few points: all of them
+    assert len(even_subset(torch.ones(1000, 3), 800)) == 800  # coincident points: no division by 0
 
 
 def test_an_even_subset_of_splat_centres_sets_the_frame_normalisation(tiny_model, capsules):

@@ -260,6 +260,8 @@ def even_subset(points: torch.Tensor, count: int, seed: int = 0) -> torch.Tensor
     p = points[order].double()
     lo = p.amin(0)
     extent = float((p.amax(0) - lo).max())
+    if not extent > 0:  # all in one place: any of them are as even as any others
+        return order[:count].sort().values
 
     def cells(side: float) -> torch.Tensor:
         """Index into ``order`` of the first point in each occupied cell of this side."""

@@ -1,8 +1,9 @@
 """What the rigging network sees of a splat set or a mesh (:class:`~splatrig.model.infer.ShapeInput`).
 
 * Splats: the centres with opacity above a threshold are the shape (not area-uniform:
-  the frame search reads an even subset); every splat gets weights; normals are each
-  Gaussian's shortest axis (sign-ambiguous, oriented later from the coarse skeleton).
+  an even subset of them sets the normalisation and the rough skeleton); every splat gets
+  weights; normals are each Gaussian's shortest axis (sign-ambiguous, oriented later from
+  the coarse skeleton).
 * Meshes: area-uniform surface samples with face normals are the shape; every vertex
   gets weights, with area-weighted vertex normals.
 """
