@@ -1,6 +1,7 @@
 """How often the frame search picks a right frame, and with which score weights.
 
-The search's weights (``infer.MIRROR_WEIGHT``, ``CONSISTENCY_WEIGHT``, ``COARSE_WEIGHT``)
+The search's weights (``infer.MIRROR_WEIGHT``, ``CONSISTENCY_WEIGHT``, ``COARSE_WEIGHT``;
+``TURN_WEIGHT`` stays the shipped one in every row)
 calibrate its score to one network, so they are chosen again with each release. This
 scores every case once (:meth:`~splatrig.model.infer.Rigger.candidates`: the ``MIRROR_TOP``
 best fits and their terms) and then counts, for a grid of weights, the cases whose pick is right: its
@@ -11,8 +12,9 @@ with no hint and with the true up (+Y for the real ones)::
 
     python benchmarks/frame_search.py --asset runs/factory_asset.safetensors [--weights FILE]
 
-``--meshes N``, ``--splats N`` (default 40 and 20), ``--seed S`` (the rig's point sampling,
-default 0: a calibration should agree across seeds), ``--characters DIR`` (default
+``--search-weights FILE`` gives the search network alone (the coarse stage and the
+candidates' skeletons). ``--meshes N``, ``--splats N`` (default 40 and 20), ``--seed S``
+(the rig's point sampling, default 0: a calibration should agree across seeds), ``--characters DIR`` (default
 ``../shared/data/characters``; ``--no-real`` to skip them). Prints one row per triple of
 weights; the shipped one is marked.
 """
@@ -35,7 +37,7 @@ ROOT = Path(__file__).resolve().parent
 MESH_SEED, SPLAT_SEED = HELD_OUT_SEED + 1000, HELD_OUT_SEED + 2000
 MIRROR_GRID = (0.0, 0.2, 0.4, 0.6)
 CONSISTENCY_GRID = (0.0, 0.1, 0.2)
-COARSE_GRID = (0.0, 0.01, 0.02, 0.03, 0.05)
+COARSE_GRID = (0.0, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
 
 
 def candidate_errors(
@@ -79,6 +81,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--asset", default="runs/factory_asset.safetensors")
     ap.add_argument("--weights", default=None, help="network weights (default: the shipped ones)")
+    ap.add_argument(
+        "--search-weights", default=None, help="the search network's weights (default: the shipped ones)"
+    )
     ap.add_argument("--meshes", type=int, default=40)
     ap.add_argument("--splats", type=int, default=20)
     ap.add_argument("--characters", default=str(ROOT.parent.parent / "shared" / "data" / "characters"))
@@ -87,7 +92,7 @@ def main() -> None:
     ap.add_argument("--tolerance", type=float, default=0.10, help="share of height")
     args = ap.parse_args()
 
-    rigger = Rigger(args.weights)
+    rigger = Rigger(args.weights, search_weights=args.search_weights)
     cases = list(factory_cases(args.asset, args.meshes, args.splats))
     if not args.no_real:
         cases += list(real_cases(args.characters))

@@ -276,6 +276,56 @@ def test_critic_batch_offers_wrong_facings_about_the_up_axis():
     assert bool((yaw > 50.0).all()) and not bool(right[b:][upright].any())
 
 
+def test_nearest_turn_is_the_axis_turn_at_the_smallest_angle():
+    """Checked against the rotation angle to each of the 24 turns, on turns moved by up to
+    40° (nearer to their own turn than to any other, which lie 90° or more apart)."""
+    gen = torch.Generator().manual_seed(5)
+    for _ in range(4):
+        rot = G.AXIS_TURNS @ G.small_rotation(24, math.radians(40.0), generator=gen)
+        assert (G.nearest_turn(rot) == torch.arange(24)).all()
+    rot = G.random_rotation(64, generator=gen)
+    angles = G.rotation_angle(G.AXIS_TURNS[None].transpose(-1, -2) @ rot[:, None])  # (64, 24)
+    assert (G.nearest_turn(rot) == angles.argmin(-1)).all()
+
+
+def test_train_step_adds_and_trains_the_coarse_turn_classifier(capsules):
+    torch.manual_seed(0)
+    model = RigModel(TINY)
+    assert model.coarse.turn_head is None
+    step = TrainStep(model, part="coarse", coarse_turns=True)
+    assert model.cfg.coarse_turns and model.coarse.turn_head is not None
+    terms = step(make_targets(capsules, 256, 256, TRAIN_AUGMENT))
+    assert set(terms) == {"coarse_joints", "coarse_frame", "coarse_turn"}
+    sum(terms.values()).backward()
+    assert model.coarse.turn_head.weight.grad.abs().sum() > 0
+    # The head's config survives a save: a file written now builds the head again.
+    assert NetConfig.from_json(model.cfg.to_json()).coarse_turns
+    assert not NetConfig.from_json(TINY.to_json()).coarse_turns
+    with pytest.raises(ValueError, match="coarse_turns"):
+        TrainStep(RigModel(TINY), part="weights", coarse_turns=True)
+
+
+def test_frame_search_reads_the_turn_classifier_at_each_candidates_nearest_turn(capsules):
+    """Each top candidate's turn term is the classifier's negative log-likelihood of its
+    nearest axis turn of the PCA frame; weighted heavily it picks the classifier's
+    favourite among them; the coarse frame is always among the candidates scored in full."""
+    torch.manual_seed(0)
+    model = RigModel(dataclasses.replace(TINY, coarse_turns=True)).eval()
+    rigger = Rigger(model=model)
+    pts = capsules["points"][1]
+    shape = ShapeInput(pts.numpy(), None, pts.numpy(), None)
+    cands = rigger.candidates(shape)
+    assert bool(cands.coarse[0]) and (cands.top == 0).any()
+    _, _, _, _, pca, _, nll = rigger._coarse(rigger._prepare(shape, 0, None, None)[0], 0)
+    for k, t in enumerate(cands.top.tolist()):
+        in_pca = cands.frames[t] @ pca  # PCA coordinates -> the candidate's W
+        angles = G.rotation_angle(G.AXIS_TURNS.transpose(-1, -2) @ in_pca)
+        assert float(cands.turn[k]) == pytest.approx(float(nll[angles.argmin()]), abs=1e-5)
+    assert int(cands.score(turn_weight=1e3).argmin()) == int(cands.turn.argmin())
+    # Without a classifier the term is zero.
+    assert (Rigger(model=RigModel(TINY).eval()).candidates(shape).turn == 0).all()
+
+
 def test_frame_search_follows_the_critic(capsules):
     """The critic vetoes candidate frames: whatever the skeleton fit says, the search keeps
     to the candidates it does not call wrong by more than CRITIC_MARGIN below its favourite."""
@@ -373,9 +423,14 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         if not cands.coarse[best]:  # the coarse frame keeps the coarse stage's rough heads
             torch.testing.assert_close(cands.heads[best], heads)
         torch.testing.assert_close(cands.centre, centre)
-        # The MIRROR_TOP best fits, best first; with no tie-breakers the best fit wins (one
-        # pass here: the tiny network's sample is smaller than SEARCH_POINTS).
-        assert (cands.fit[cands.top].diff() >= 0).all()
+        # The MIRROR_TOP best fits, best first, the last of them replaced by the coarse frame
+        # where it is a candidate and not among them; with no tie-breakers the best fit wins
+        # (one pass here: the tiny network's sample is smaller than SEARCH_POINTS).
+        best_fits = cands.fit.argsort()[: len(cands.top)]
+        if cands.coarse.any() and not (best_fits == 0).any():
+            assert int(cands.top[-1]) == 0
+            best_fits = best_fits[:-1]
+        assert cands.top[: len(best_fits)].tolist() == best_fits.tolist()
         torch.testing.assert_close(cands.top_fit, cands.fit[cands.top])
         assert int(cands.top[cands.score(0.0, 0.0, 0.0).argmin()]) == int(cands.fit.argmin())
         # The coarse term is each top frame's rotation angle to the coarse frame, over pi:
@@ -412,10 +467,13 @@ def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_
     two = rigger.candidates(shape)
     assert len(two.frames) > infer.PRESELECT_ABOVE
     assert passes == [(64, 8), (256, None)]  # the first pass on fewer points and latents, then all
-    # The first pass (64 points) ranks every candidate; its MIRROR_TOP best go on.
+    # The first pass (64 points) ranks every candidate; its MIRROR_TOP best go on, and the
+    # coarse frame (candidate 0) goes on whatever its rank.
+    assert (two.top == 0).any()
     rest = torch.ones(len(two.frames), dtype=torch.bool)
     rest[two.top] = False
-    assert two.fit[two.top].max() <= two.fit[rest].min()
+    ranked = two.top[two.top != 0]
+    assert two.fit[ranked].max() <= two.fit[rest].min()
     assert (two.fit - full.fit).abs().max() > 1e-3  # it did run on fewer points
     # Those are scored, and their heads kept, as in one pass over all the points.
     torch.testing.assert_close(two.top_fit, full.fit[two.top], atol=1e-5, rtol=0)

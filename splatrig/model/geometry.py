@@ -119,6 +119,12 @@ def _axis_turns() -> torch.Tensor:
 AXIS_TURNS = _axis_turns()
 
 
+def nearest_turn(rot: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations -> (...,) int64 index of the nearest of :data:`AXIS_TURNS` (the
+    smallest rotation angle between them, i.e. the largest trace of ``turn^T @ rot``)."""
+    return torch.einsum("kij,...ij->...k", AXIS_TURNS.to(rot), rot).argmax(-1)
+
+
 def upright_frames(up: torch.Tensor, facings: torch.Tensor, num_yaws: int = 12) -> torch.Tensor:
     """Working frames whose +y is the given up direction, at ``num_yaws`` even turns about it.
 

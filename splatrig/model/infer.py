@@ -32,6 +32,7 @@ from .geometry import (
     AXIS_TURNS,
     centre_and_scale,
     hand_focus_indices,
+    nearest_turn,
     orient_normals,
     pca_frame,
     rotation_angle,
@@ -107,6 +108,12 @@ CONSISTENCY_WEIGHT = 0.2
 #: and 115 of 116 on fresh factory seeds (113); 0.01-0.03 all scored within two of that.
 #: 0.01 since `gpu-12` (with ``CONSISTENCY_WEIGHT`` 0.2, above).
 COARSE_WEIGHT = 0.01
+#: Weight of the coarse stage's turn classifier (negative log-likelihood of a candidate's
+#: nearest axis turn of the PCA frame; :class:`~.network.CoarseNet`) in the score of those
+#: candidates, where the search network has one. With `gpu-25` (model card, session 33) and
+#: the weights above, 0.01 puts 164 of `benchmarks/frame_search.py`'s 184 decisions right
+#: (0: 159; 0.02: 163), all 120 factory ones among them.
+TURN_WEIGHT = 0.01
 #: With an up hint, the coarse frame competes only if its up lies this close to the hint.
 UP_TOLERANCE = np.radians(30.0)
 #: With a forward hint, the coarse frame competes only if it faces this close to the hint
@@ -187,11 +194,13 @@ class FrameCandidates:
     each frame (normalised units; the ``top`` ones from the pass on all points); ``fit``
     (K,): mean distance from a point to its nearest predicted bone segment (inf where the
     critic vetoes), from the first pass (``PRESELECT_ABOVE``); ``top`` (T,): the
-    T = MIRROR_TOP best fits; ``top_fit`` (T,): their fit on all the points and latents
+    T = MIRROR_TOP best fits, the last of them replaced by the coarse frame where that is a
+    candidate and not among them; ``top_fit`` (T,): their fit on all the points and latents
     (``fit[top]`` where there was one pass; inf where the critic vetoes); ``disagree``,
     ``inconsistent``, ``to_coarse`` (T,): their mirror disagreement, pose inconsistency
     (radians) and angle to the coarse stage's frame (radians / pi), which need not be a
-    candidate (an up hint can rule it out); zero with a forward hint.
+    candidate (an up hint can rule it out); zero with a forward hint; ``turn`` (T,): the
+    coarse stage's turn classifier's negative log-likelihood of each (zero without one).
     """
 
     centre: torch.Tensor
@@ -205,12 +214,14 @@ class FrameCandidates:
     disagree: torch.Tensor
     inconsistent: torch.Tensor
     to_coarse: torch.Tensor
+    turn: torch.Tensor
 
     def score(
         self,
         mirror_weight: float = MIRROR_WEIGHT,
         consistency_weight: float = CONSISTENCY_WEIGHT,
         coarse_weight: float = COARSE_WEIGHT,
+        turn_weight: float = TURN_WEIGHT,
     ) -> torch.Tensor:
         """(T,) the score of the ``top`` candidates (lower is better)."""
         return (
@@ -218,6 +229,7 @@ class FrameCandidates:
             + mirror_weight * self.disagree
             + consistency_weight * self.inconsistent
             + coarse_weight * self.to_coarse
+            + turn_weight * self.turn
         )
 
     def heads_in_input(self) -> torch.Tensor:
@@ -338,7 +350,9 @@ class Rigger:
         segment) wins, among those that the frame critic (where the weights have one)
         does not veto (see ``CRITIC_MARGIN``), with the disagreement of a left-right mirror
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
-        the ``MIRROR_TOP`` best, and their angle to the coarse frame (``COARSE_WEIGHT``).
+        the ``MIRROR_TOP`` best, their angle to the coarse frame (``COARSE_WEIGHT``) and the
+        coarse stage's turn classifier (``TURN_WEIGHT``); the coarse frame is always among
+        those scored in full, whatever its fit.
         Among many candidates a first pass on fewer points and latents finds those best fits,
         which are then scored on all of them (``PRESELECT_ABOVE``).
         Every candidate comes from the shape itself, so the result turns with the input
@@ -363,9 +377,9 @@ class Rigger:
         rough skeleton reads it; the search's candidates still come from ``points``.
         """
         _require_up(up, forward)
-        centre, scale, m, rough, pca, sample = self._coarse(points, seed, even)
+        centre, scale, m, rough, pca, sample, turn_nll = self._coarse(points, seed, even)
         if search:
-            cands = self._candidates(sample, centre, scale, m, pca, up, forward)
+            cands = self._candidates(sample, centre, scale, m, pca, turn_nll, up, forward)
             best = cands.best()
             if not cands.coarse[best]:
                 m, rough = cands.frames[best], cands.heads[best]
@@ -387,8 +401,8 @@ class Rigger:
         them; for studying and calibrating the search (``benchmarks/frame_search.py``)."""
         _require_up(up, forward)
         pts, _, up_t, fw_t = self._prepare(shape, seed, up, forward)
-        centre, scale, m, _, pca, sample = self._coarse(pts, seed, self._even(shape, pts, seed))
-        return self._candidates(sample, centre, scale, m, pca, up_t, fw_t)
+        centre, scale, m, _, pca, sample, turn_nll = self._coarse(pts, seed, self._even(shape, pts, seed))
+        return self._candidates(sample, centre, scale, m, pca, turn_nll, up_t, fw_t)
 
     def _even(self, shape: ShapeInput, points: torch.Tensor, seed: int) -> torch.Tensor | None:
         """An even subset (:func:`even_subset`) of splat centres, as many as the rig network's
@@ -420,8 +434,10 @@ class Rigger:
         self, points: torch.Tensor, seed: int, even: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, ...]:
         """Centre (3,), scale (), coarse frame (3, 3), rough heads (52, 3) in it, PCA frame
-        (3, 3) and the fine stage's (n, 3) point sample (input units) of (S, 3) points; the
-        centre and scale are those of ``even`` where given (see :meth:`frame`)."""
+        (3, 3), the fine stage's (n, 3) point sample (input units) of (S, 3) points, and the
+        coarse stage's negative log-likelihood (24,) of each axis turn of the PCA frame (None
+        where the search network has no turn classifier); the centre and scale are those of
+        ``even`` where given (see :meth:`frame`)."""
         gen = torch.Generator(device="cpu").manual_seed(seed)
         centre, scale = centre_and_scale((points if even is None else even)[None])
         order = torch.randperm(points.shape[0], generator=gen).to(points.device)
@@ -429,10 +445,12 @@ class Rigger:
         norm = (points[order[:n]][None] - centre[:, None]) / scale[:, None, None]
         pca = pca_frame(norm)
         with self.amp:
-            heads_p, rot = self.search_model.coarse(norm @ pca)
+            heads_p, rot, turns = self.search_model.coarse(norm @ pca)
         m = rot[0] @ pca[0].transpose(0, 1)
         rough = heads_p[0] @ rot[0].transpose(0, 1)
-        return centre[0], scale[0], m, rough, pca[0], points[order[: self.search_model.cfg.fine.num_points]]
+        turn_nll = None if turns is None else -turns[0].float().log_softmax(-1)
+        sample = points[order[: self.search_model.cfg.fine.num_points]]
+        return centre[0], scale[0], m, rough, pca[0], sample, turn_nll
 
     def _candidates(
         self,
@@ -441,6 +459,7 @@ class Rigger:
         scale: torch.Tensor,
         coarse: torch.Tensor,
         pca: torch.Tensor,
+        turn_nll: torch.Tensor | None,
         up: torch.Tensor | None,
         forward: torch.Tensor | None,
     ) -> FrameCandidates:
@@ -474,6 +493,8 @@ class Rigger:
             vetoed = (critic < 0) & (critic < critic.max() - CRITIC_MARGIN)
             fit = torch.where(vetoed, torch.inf, fit)
         top = fit.argsort()[:MIRROR_TOP]
+        if kept[0] == 0 and not (top == 0).any():  # the coarse frame is always scored in full
+            top = torch.cat([top[: MIRROR_TOP - 1], top.new_zeros(1)])
         heads = bones.posed_heads
         if preselect:  # the best fits again, on all the points and latents
             x, index = norm[None] @ frames[top].transpose(1, 2), encoder.latent_index(norm[None])
@@ -496,6 +517,14 @@ class Rigger:
             if forward is None
             else torch.zeros(len(top), device=frames.device, dtype=frames.dtype)
         )
+        # The coarse stage's turn classifier, read at each candidate's nearest axis turn of the
+        # PCA frame (a candidate maps PCA coordinates to its W by frame @ pca); overruled, as
+        # the coarse frame is, by a forward hint.
+        turn = (
+            torch.zeros(len(top), device=frames.device, dtype=frames.dtype)
+            if turn_nll is None or forward is not None
+            else turn_nll.to(frames)[nearest_turn(frames[top] @ pca)]
+        )
         return FrameCandidates(
             centre=centre,
             scale=scale,
@@ -508,6 +537,7 @@ class Rigger:
             disagree=mirror_disagreement(bones.posed_heads, mirrored.posed_heads),
             inconsistent=pose_inconsistency(bones),
             to_coarse=to_coarse,
+            turn=turn,
         )
 
     def _skeletons(

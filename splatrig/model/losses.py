@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 
 from ..skeleton import PARENTS
-from .geometry import rotation_angle, rotation_from_6d
+from .geometry import nearest_turn, rotation_angle, rotation_from_6d
 from .network import POSED_HEAD, POSED_TAIL, REST_HEAD, REST_TAIL, ROT6D
 from .targets import Targets
 
@@ -50,11 +50,22 @@ def connected(t: Targets) -> torch.Tensor:
     return ok
 
 
-def coarse_loss(heads: torch.Tensor, frame: torch.Tensor, t: Targets) -> dict[str, torch.Tensor]:
-    return {
+#: Weight of the coarse stage's turn classification (cross-entropy, about 3.2 untrained,
+#: where the coarse frame's L1 starts near 0.3).
+TURN_LOSS = 0.1
+
+
+def coarse_loss(
+    heads: torch.Tensor, frame: torch.Tensor, turns: torch.Tensor | None, t: Targets
+) -> dict[str, torch.Tensor]:
+    """``turns`` (B, 24) logits over the axis turns of the PCA frame, or None."""
+    terms = {
         "coarse_joints": F.smooth_l1_loss(heads, t.coarse_heads, beta=BETA),
         "coarse_frame": (frame - t.coarse_rotation).abs().mean(),
     }
+    if turns is not None:
+        terms["coarse_turn"] = TURN_LOSS * F.cross_entropy(turns, nearest_turn(t.coarse_rotation))
+    return terms
 
 
 def fine_loss(
@@ -87,13 +98,18 @@ def fine_loss(
 
 @torch.no_grad()
 def metrics(
-    coarse_frame: torch.Tensor, out: torch.Tensor, weights: torch.Tensor, t: Targets
+    coarse_frame: torch.Tensor,
+    coarse_turns: torch.Tensor | None,
+    out: torch.Tensor,
+    weights: torch.Tensor,
+    t: Targets,
 ) -> dict[str, torch.Tensor]:
     """Per-sample validation metrics (B,) from the free-running (not teacher-forced) outputs.
 
     ``weights`` (B, N, 52) post-processed weights. Joint errors: mean over bones of the
     head and tail distances, in % of height; weight error: mean ½ L1; pose-to-rest
-    vertex error in % of height; coarse frame error in degrees.
+    vertex error in % of height; coarse frame error in degrees; with ``coarse_turns``
+    (B, 24) logits, whether their favourite turn is the true frame's nearest (0 or 1).
     """
     h = t.height[:, None]
 
@@ -111,4 +127,8 @@ def metrics(
         "weight_err": 0.5 * (weights - t.weights).abs().sum(-1).mean(-1),
         "pose_to_rest_pct": 100.0 * (rest - t.rest_points).norm(dim=-1).mean(-1) / t.height,
         "frame_deg": torch.rad2deg(rotation_angle(coarse_frame.transpose(1, 2) @ t.coarse_rotation)),
-    }
+    } | (
+        {}
+        if coarse_turns is None
+        else {"turn_acc": (coarse_turns.argmax(-1) == nearest_turn(t.coarse_rotation)).float()}
+    )

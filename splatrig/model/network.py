@@ -1,7 +1,9 @@
 """The two rigging networks.
 
 * :class:`CoarseNet` sees a shape in its PCA frame (any orientation) and predicts the
-  rotation to the canonical working frame plus rough bone heads (for the hand cubes).
+  rotation to the canonical working frame plus rough bone heads (for the hand cubes), and
+  (``NetConfig.coarse_turns``) how likely each of the 24 axis turns of the PCA frame is
+  to be the working frame's nearest, a prior for the frame search.
 * :class:`FineNet` sees the shape in the canonical working frame and predicts, per bone,
   posed head/tail, rest head/tail and the pose-to-rest rotation (structure-aware bone
   decoder, next-child-bone prediction), then per-point blend weights conditioned on the
@@ -29,6 +31,7 @@ from torch import nn
 
 from ..skeleton import LEVELS, MIRROR, NUM_BONES, NUM_LEVELS, PARENTS
 from .geometry import (
+    AXIS_TURNS,
     farthest_point_indices,
     gather_points,
     project_rotation,
@@ -72,6 +75,7 @@ class NetConfig:
     weight_heads: int = 4
     weight_mlp_ratio: int = 2
     critic: bool = False
+    coarse_turns: bool = False
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -86,6 +90,7 @@ class NetConfig:
             weight_heads=d["weight_heads"],
             weight_mlp_ratio=d["weight_mlp_ratio"],
             critic=d.get("critic", False),  # weights from before the critic have none
+            coarse_turns=d.get("coarse_turns", False),  # nor from before the turn classifier
         )
 
 
@@ -153,9 +158,15 @@ class ShapeEncoder(nn.Module):
 
 
 class CoarseNet(nn.Module):
-    """PCA-frame points -> (52 bone heads (B, 52, 3) in the PCA frame, rotation PCA->W (B, 3, 3))."""
+    """PCA-frame points -> (52 bone heads (B, 52, 3) in the PCA frame, rotation PCA->W (B, 3, 3),
+    turn logits (B, 24) or None).
 
-    def __init__(self, cfg: StageConfig) -> None:
+    The turn logits (with ``turns``) classify which of :data:`~.geometry.AXIS_TURNS` lies
+    nearest the rotation PCA->W. Where front and back look alike, a regressed rotation
+    picks one of them or a frame between; a distribution over the turns says how sure it is.
+    """
+
+    def __init__(self, cfg: StageConfig, turns: bool = False) -> None:
         super().__init__()
         self.encoder = ShapeEncoder(cfg, use_normals=False)
         self.query = nn.Parameter(torch.randn(NUM_BONES + 1, cfg.width) * 0.02)
@@ -165,8 +176,9 @@ class CoarseNet(nn.Module):
         self.norm = nn.LayerNorm(cfg.width)
         self.bone_head = nn.Linear(cfg.width, 3)
         self.frame_head = nn.Linear(cfg.width, 6)
+        self.turn_head = nn.Linear(cfg.width, len(AXIS_TURNS)) if turns else None
 
-    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         lat = self.encoder(points)
         x = self.query.expand(points.shape[0], -1, -1)
         kvs = [blk.context(lat) for blk in self.blocks]
@@ -174,7 +186,9 @@ class CoarseNet(nn.Module):
             x = blk(x, kv=kv)
         x = self.norm(x).float()
         with torch.autocast(x.device.type, enabled=False):  # coordinates in fp32
-            return self.bone_head(x[:, :NUM_BONES]), rotation_from_6d(self.frame_head(x[:, NUM_BONES]))
+            frame = x[:, NUM_BONES]
+            turns = None if self.turn_head is None else self.turn_head(frame)
+            return self.bone_head(x[:, :NUM_BONES]), rotation_from_6d(self.frame_head(frame)), turns
 
 
 class BoneDecoder(nn.Module):
@@ -416,7 +430,7 @@ class RigModel(nn.Module):
     def __init__(self, cfg: NetConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg or NetConfig()
-        self.coarse = CoarseNet(self.cfg.coarse)
+        self.coarse = CoarseNet(self.cfg.coarse, self.cfg.coarse_turns)
         c = self.cfg
         self.fine = FineNet(c.fine, c.weight_width, c.weight_heads, c.weight_mlp_ratio)
         self.critic = FrameCritic(c.fine.width, c.fine.heads) if c.critic else None

@@ -13,7 +13,8 @@ several calls (``--stop-min``) follows one schedule of ``--budget-min`` minutes;
 resumes from ``OUT/ckpt.pt`` (full state), or, where that was lost, from the exported
 shards (``--init SHARDS --init-progress``: weights and progress, the optimizer afresh).
 ``--part coarse`` / ``--part weights`` fine-tune one part alone; ``--part critic`` adds
-the frame critic to trained weights and trains it alone (the rest frozen).
+the frame critic to trained weights and trains it alone (the rest frozen);
+``--coarse-turns`` adds the coarse stage's turn classifier (:class:`~.network.CoarseNet`).
 Every ``--val-every`` steps the held-out set (fixed seeds, never trained on) is scored
 and a row is appended to ``OUT/curve.csv``.
 """
@@ -105,12 +106,16 @@ class TrainStep(nn.Module):
 
     PARTS = ("all", "coarse", "weights", "critic")
 
-    def __init__(self, model: RigModel, part: str = "all", own_skeleton: bool = False) -> None:
+    def __init__(
+        self, model: RigModel, part: str = "all", own_skeleton: bool = False, coarse_turns: bool = False
+    ) -> None:
         super().__init__()
         if part not in self.PARTS:
             raise ValueError(f"part must be one of {self.PARTS}, not {part!r}")
         if own_skeleton and part != "all":
             raise ValueError(f"own_skeleton applies to part 'all' only, not {part!r}")
+        if coarse_turns and part not in ("all", "coarse"):
+            raise ValueError(f"coarse_turns needs a part that trains the coarse stage, not {part!r}")
         self.model = model
         self.part = part
         self.own_skeleton = own_skeleton
@@ -119,6 +124,10 @@ class TrainStep(nn.Module):
             model.critic = FrameCritic(model.cfg.fine.width, model.cfg.fine.heads).to(
                 next(model.parameters()).device
             )
+        if coarse_turns and model.coarse.turn_head is None:
+            model.cfg = dataclasses.replace(model.cfg, coarse_turns=True)
+            width = model.cfg.coarse.width
+            model.coarse.turn_head = nn.Linear(width, len(AXIS_TURNS)).to(next(model.parameters()).device)
         prefix = {"all": "", "coarse": "coarse.", "weights": "fine.weights.", "critic": "critic."}[part]
         for name, param in model.named_parameters():
             param.requires_grad_(name.startswith(prefix))
@@ -131,9 +140,9 @@ class TrainStep(nn.Module):
             logits = self.model.critic(lat)
             return {"critic": nn.functional.binary_cross_entropy_with_logits(logits, right)}
         if self.part != "weights":
-            heads, frame = self.model.coarse(t.coarse_points)
+            heads, frame, turns = self.model.coarse(t.coarse_points)
             with torch.autocast(t.points.device.type, enabled=False):
-                coarse = coarse_loss(heads, frame, t)
+                coarse = coarse_loss(heads, frame, None if turns is None else turns.float(), t)
             if self.part == "coarse":
                 return coarse
         fine = self.model.fine
@@ -166,13 +175,13 @@ class TrainStep(nn.Module):
 @torch.no_grad()
 def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     """Free-running validation of both stages on one batch (fine stage in the true frame)."""
-    _, frame = model.coarse(t.coarse_points)
+    _, frame, turns = model.coarse(t.coarse_points)
     lat, tokens, out = model.fine(t.points, t.normals)
     ctx = model.fine.weights.context(lat, tokens)
     logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
-        m = metrics(frame.float(), out.float(), w, t)
+        m = metrics(frame.float(), None if turns is None else turns.float(), out.float(), w, t)
     # Shown from behind (W turned back to front), does the hips pose-to-rest say so? Right
     # where the predicted rotation lies within 90° of the true one, BACK_TO_FRONT included.
     flip = BACK_TO_FRONT.to(t.points)
@@ -255,6 +264,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="with --part all: the weight decoder learns on the bones the network predicts "
         "free-running (as at inference), not on the noisy true ones",
     )
+    p.add_argument(
+        "--coarse-turns",
+        action="store_true",
+        help="with --part all or coarse: add the coarse stage's turn classifier where the --init "
+        "weights lack it, and train it",
+    )
     return p.parse_args(argv)
 
 
@@ -292,8 +307,8 @@ def main(argv: list[str] | None = None) -> None:
             state = {k: notes.get(k, v) for k, v in state.items()}
     else:
         model = RigModel(NetConfig.from_json(args.config) if args.config else NetConfig()).to(device)
-    step_fn = TrainStep(model, part=args.part, own_skeleton=args.own_skeleton)
-    cfg = model.cfg  # after TrainStep, which may add the critic
+    step_fn = TrainStep(model, part=args.part, own_skeleton=args.own_skeleton, coarse_turns=args.coarse_turns)
+    cfg = model.cfg  # after TrainStep, which may add the critic or the turn classifier
     trained = [q for q in model.parameters() if q.requires_grad]
     opt = torch.optim.AdamW(trained, lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
     if ckpt_path.exists():
@@ -326,6 +341,8 @@ def main(argv: list[str] | None = None) -> None:
               "pose_to_rest_pct", "frame_deg", "back_to_front_acc", "samples_per_s"]  # fmt: skip
     if cfg.critic:
         fields[-1:-1] = ["critic_acc", "critic_facing_acc"]
+    if cfg.coarse_turns:
+        fields[-1:-1] = ["turn_acc"]
 
     def validate(loss: float, rate: float, lr: float) -> None:
         model.eval()
