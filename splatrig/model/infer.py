@@ -448,7 +448,7 @@ class Rigger:
             heads_p, rot, turns = self.search_model.coarse(norm @ pca)
         m = rot[0] @ pca[0].transpose(0, 1)
         rough = heads_p[0] @ rot[0].transpose(0, 1)
-        turn_nll = None if turns is None else -turns[0].float().log_softmax(-1)
+        turn_nll = None if turns is None else -turns[0].log_softmax(-1)
         sample = points[order[: self.search_model.cfg.fine.num_points]]
         return centre[0], scale[0], m, rough, pca[0], sample, turn_nll
 
@@ -512,16 +512,14 @@ class Rigger:
             out = self.search_model.fine(x * MIRROR_X.to(x), None, latent_index=index.expand(len(top), -1))[2]
         mirrored = BoneOutputs.from_raw(out.float())
         # Told the facing, the user overrules the coarse stage's view of it.
+        off = frames.new_zeros(len(top))
         to_coarse = (
-            rotation_angle(frames[top] @ coarse.transpose(0, 1)) / np.pi
-            if forward is None
-            else torch.zeros(len(top), device=frames.device, dtype=frames.dtype)
+            off if forward is not None else rotation_angle(frames[top] @ coarse.transpose(0, 1)) / np.pi
         )
         # The coarse stage's turn classifier, read at each candidate's nearest axis turn of the
-        # PCA frame (a candidate maps PCA coordinates to its W by frame @ pca); overruled, as
-        # the coarse frame is, by a forward hint.
+        # PCA frame (a candidate maps PCA coordinates to its W by frame @ pca).
         turn = (
-            torch.zeros(len(top), device=frames.device, dtype=frames.dtype)
+            off
             if turn_nll is None or forward is not None
             else turn_nll.to(frames)[nearest_turn(frames[top] @ pca)]
         )

@@ -176,7 +176,13 @@ class CoarseNet(nn.Module):
         self.norm = nn.LayerNorm(cfg.width)
         self.bone_head = nn.Linear(cfg.width, 3)
         self.frame_head = nn.Linear(cfg.width, 6)
-        self.turn_head = nn.Linear(cfg.width, len(AXIS_TURNS)) if turns else None
+        self.turn_head: nn.Linear | None = None
+        if turns:
+            self.add_turn_head()
+
+    def add_turn_head(self) -> None:
+        """Give the frame token the (untrained) turn classifier: 24 logits, one per axis turn."""
+        self.turn_head = nn.Linear(self.frame_head.in_features, len(AXIS_TURNS)).to(self.frame_head.weight)
 
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         lat = self.encoder(points)

@@ -126,8 +126,7 @@ class TrainStep(nn.Module):
             )
         if coarse_turns and model.coarse.turn_head is None:
             model.cfg = dataclasses.replace(model.cfg, coarse_turns=True)
-            width = model.cfg.coarse.width
-            model.coarse.turn_head = nn.Linear(width, len(AXIS_TURNS)).to(next(model.parameters()).device)
+            model.coarse.add_turn_head()
         prefix = {"all": "", "coarse": "coarse.", "weights": "fine.weights.", "critic": "critic."}[part]
         for name, param in model.named_parameters():
             param.requires_grad_(name.startswith(prefix))
@@ -142,7 +141,7 @@ class TrainStep(nn.Module):
         if self.part != "weights":
             heads, frame, turns = self.model.coarse(t.coarse_points)
             with torch.autocast(t.points.device.type, enabled=False):
-                coarse = coarse_loss(heads, frame, None if turns is None else turns.float(), t)
+                coarse = coarse_loss(heads, frame, turns, t)
             if self.part == "coarse":
                 return coarse
         fine = self.model.fine
@@ -181,7 +180,7 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
-        m = metrics(frame.float(), None if turns is None else turns.float(), out.float(), w, t)
+        m = metrics(frame.float(), turns, out.float(), w, t)
     # Shown from behind (W turned back to front), does the hips pose-to-rest say so? Right
     # where the predicted rotation lies within 90° of the true one, BACK_TO_FRONT included.
     flip = BACK_TO_FRONT.to(t.points)
