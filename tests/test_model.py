@@ -225,9 +225,9 @@ def test_own_skeleton_feeds_the_weight_decoder_the_free_running_bones(capsules):
         seen["heads"], seen["tails"] = heads, tails
         return decode(points, normals, heads, tails, ctx)
 
-    def spy_context(latents, bone_tokens, *sample):
+    def spy_context(latents, bone_tokens):
         seen["tokens"] = bone_tokens
-        return context(latents, bone_tokens, *sample)
+        return context(latents, bone_tokens)
 
     model.fine.weights.forward, model.fine.weights.context = spy, spy_context
     terms = step(t)
@@ -303,68 +303,6 @@ def test_train_step_adds_and_trains_the_coarse_turn_classifier(capsules):
     assert not NetConfig.from_json(TINY.to_json()).coarse_turns
     with pytest.raises(ValueError, match="coarse_turns"):
         TrainStep(RigModel(TINY), part="weights", coarse_turns=True)
-
-
-def test_nearest_neighbours_match_brute_force_and_leave_the_query_out():
-    gen = torch.Generator().manual_seed(3)
-    pts = torch.randn(2, 300, 3, generator=gen)
-    queries = torch.cat([pts[:, :40], torch.randn(2, 25, 3, generator=gen)], dim=1)  # 40 are points
-    got = G.nearest_neighbours(queries, pts, 5, chunk=16)
-    d = np.linalg.norm(queries.numpy()[:, :, None] - pts.numpy()[:, None], axis=-1)
-    d[d < G.SAME_POINT] = np.inf
-    want = np.argsort(d, axis=-1, kind="stable")[..., :5]
-    np.testing.assert_array_equal(got.numpy(), want)
-    assert not (got[:, :40] == torch.arange(40)[None, :, None]).any()
-
-
-def test_local_geometry_starts_silent_then_reads_the_neighbourhood(capsules):
-    """Adding the neighbourhood module leaves a decoder's logits as they were; once trained
-    (here: its output layer moved off zero) the logits follow the surface sample around each
-    query, not the query alone; the config survives a save; it needs the sample."""
-    torch.manual_seed(0)
-    model = RigModel(TINY).eval()
-    t = make_targets(capsules, 256, 256)
-    lat, tokens, out = model.fine(t.points, t.normals)
-    heads, tails = out[..., POSED_HEAD], out[..., POSED_TAIL]
-    dec = model.fine.weights
-    before = dec(t.points, t.normals, heads, tails, dec.context(lat, tokens))
-    step = TrainStep(model, part="weights", weight_neighbours=6)
-    assert model.cfg.weight_neighbours == 6 and dec.local is not None and dec.local.k == 6
-    assert NetConfig.from_json(model.cfg.to_json()).weight_neighbours == 6
-    assert NetConfig.from_json(TINY.to_json()).weight_neighbours == 0
-    with pytest.raises(ValueError, match="surface sample"):
-        dec.context(lat, tokens)
-    ctx = dec.context(lat, tokens, t.points, t.normals)
-    torch.testing.assert_close(dec(t.points, t.normals, heads, tails, ctx), before)
-    terms = step(t)
-    terms["weights"].backward()
-    assert dec.local.out.weight.grad.abs().sum() > 0
-    with torch.no_grad():
-        dec.local.out.weight.normal_(0.0, 1.0)
-        moved = t.points.clone()
-        moved[:, ::2] += 0.05 * torch.randn_like(moved[:, ::2])  # other neighbours, same queries
-        a = dec(t.points, t.normals, heads, tails, ctx)
-        b = dec(t.points, t.normals, heads, tails, dec.context(lat, tokens, moved, t.normals))
-    assert (a - b).abs().max() > 1e-3
-    with pytest.raises(ValueError, match="weight_neighbours"):
-        TrainStep(RigModel(TINY), part="coarse", weight_neighbours=6)
-
-
-def test_rigger_gives_a_neighbourhood_decoder_its_first_sample(capsules):
-    """The pipeline passes the first fine sample as the decoder's neighbourhood context, and
-    rigs with it end to end (weights of every query sum to one)."""
-    torch.manual_seed(0)
-    model = RigModel(dataclasses.replace(TINY, weight_neighbours=4)).eval()
-    rigger = Rigger(model=model)
-    pts = capsules["points"][0]
-    hands = pts[:2].clone()
-    ctx, _ = rigger.bones(pts, None, hands, seed=2, samples=3)
-    first = rigger.fine(pts, None, hands, seed=2)[3]
-    torch.testing.assert_close(ctx.points, first)
-    shape = ShapeInput(pts.numpy(), None, pts[:500].numpy(), None)
-    rig = rigger.rig_points(shape).rig
-    assert rig.num_points == 500
-    np.testing.assert_allclose(rig.dense_weights().sum(-1), 1.0, atol=1e-5)
 
 
 def test_frame_search_reads_the_turn_classifier_at_each_candidates_nearest_turn(capsules):
@@ -924,7 +862,7 @@ def test_search_network_finds_the_frame_the_rig_network_the_bones(capsules):
     torch.testing.assert_close(rough, BoneOutputs.from_raw(rig_net.fine(x, None)[2]).posed_heads[0])
     assert not torch.allclose(rough, Rigger(model=search_net).frame(pts)[3])
     hands = pts[:2].clone()
-    got, want = both.bones(pts, None, hands)[1], Rigger(model=rig_net).bones(pts, None, hands)[1]
+    got, want = both.bones(pts, None, hands)[2], Rigger(model=rig_net).bones(pts, None, hands)[2]
     torch.testing.assert_close(got.posed_heads, want.posed_heads)
 
 
@@ -1179,8 +1117,8 @@ def test_mirror_averaged_bones_are_exactly_mirror_equivariant(tiny_model, capsul
     s = torch.tensor([-1.0, 1.0, 1.0])
     for samples in (1, 3):
         for mirror, close in ((True, True), (False, False)):
-            b = rigger.bones(pts, None, hands, seed=3, mirror=mirror, samples=samples)[1]
-            bm = rigger.bones(pts * s, None, hands * s, seed=3, mirror=mirror, samples=samples)[1]
+            b = rigger.bones(pts, None, hands, seed=3, mirror=mirror, samples=samples)[2]
+            bm = rigger.bones(pts * s, None, hands * s, seed=3, mirror=mirror, samples=samples)[2]
             gap = (bm.mirrored().posed_heads - b.posed_heads).abs().max()
             assert (gap < 1e-4) == close, (samples, mirror, float(gap))
 
@@ -1203,15 +1141,11 @@ def test_weight_context_pools_the_samples_and_duplicates_change_nothing(tiny_mod
     pts = capsules["points"][0]
     hands = pts[:2].clone()
     m = tiny_model.cfg.fine.latents
-    ctx, bones = rigger.bones(pts, None, hands, seed=2, samples=3)
-    lat, tokens = ctx.latents, ctx.tokens
+    lat, tokens, bones = rigger.bones(pts, None, hands, seed=2, samples=3)
     assert lat.shape[:2] == (1, 3 * m) and tokens.shape[:2] == (1, 3 * NUM_BONES)
     first_lat, first_tok = lat[:, :m], tokens[:, :NUM_BONES]
-    single = densify(
-        *rigger.weights(dataclasses.replace(ctx, latents=first_lat, tokens=first_tok), bones, pts, None)
-    )
-    copies = dataclasses.replace(ctx, latents=first_lat.repeat(1, 3, 1), tokens=first_tok.repeat(1, 3, 1))
-    copies = densify(*rigger.weights(copies, bones, pts, None))
-    pooled = densify(*rigger.weights(ctx, bones, pts, None))
+    single = densify(*rigger.weights(first_lat, first_tok, bones, pts, None))
+    copies = densify(*rigger.weights(first_lat.repeat(1, 3, 1), first_tok.repeat(1, 3, 1), bones, pts, None))
+    pooled = densify(*rigger.weights(lat, tokens, bones, pts, None))
     torch.testing.assert_close(copies, single, atol=1e-5, rtol=0)
     assert (pooled - single).abs().max() > 1e-4

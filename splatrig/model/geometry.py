@@ -185,40 +185,6 @@ def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))
 
 
-#: Points nearer than this (normalised units) count as the query itself, not a neighbour.
-SAME_POINT = 1e-6
-#: Copies of a query among the points that :func:`nearest_neighbours` can leave out.
-SAME_SLACK = 4
-
-
-def nearest_neighbours(
-    queries: torch.Tensor, points: torch.Tensor, k: int, chunk: int = 8192
-) -> torch.Tensor:
-    """(B, Q, 3) queries, (B, N, 3) points -> (B, Q, k) indices of each query's k nearest
-    points, nearest first, leaving out points within :data:`SAME_POINT` of the query.
-
-    Training queries are the very points the network samples (a point can be drawn twice),
-    inference queries (vertices, splats) mostly are not: leaving the query itself out makes
-    both see the same kind of neighbourhood. Candidates come from the fast matrix-product
-    distances, whose rounding would blur the threshold; so the k + :data:`SAME_SLACK`
-    nearest are measured again exactly before the query's own copies are dropped (beyond
-    that many copies the last ones stay, at distance zero). ``chunk`` queries at a time
-    bound the memory.
-    """
-    points = points.float()
-    m = min(k + SAME_SLACK, points.shape[1])
-    out = []
-    for lo in range(0, queries.shape[1], chunk):
-        q = queries[:, lo : lo + chunk].float()
-        near = torch.cdist(q, points).topk(m, dim=-1, largest=False).indices  # (B, q, m)
-        b, n, _ = near.shape
-        d = (gather_points(points, near.reshape(b, n * m)).view(b, n, m, 3) - q[:, :, None]).norm(dim=-1)
-        d = d.masked_fill(d < SAME_POINT, float("inf"))
-        order = d.sort(dim=-1, stable=True).indices[..., :k]
-        out.append(near.gather(-1, order))
-    return torch.cat(out, dim=1)
-
-
 def hand_focus_indices(
     points: torch.Tensor,
     hands: torch.Tensor,

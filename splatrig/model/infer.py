@@ -184,19 +184,6 @@ class Prediction:
 
 
 @dataclass
-class WeightContext:
-    """What the weight decoder reads of one shape besides its query points
-    (:meth:`Rigger.bones`): the latents (1, K·M, C) and bone tokens (1, K·52, C) of the K
-    fine-stage point samples side by side, and the first sample's points (1, N, 3) and
-    normals (or None), among which each query's neighbourhood is found (working frame)."""
-
-    latents: torch.Tensor
-    tokens: torch.Tensor
-    points: torch.Tensor
-    normals: torch.Tensor | None
-
-
-@dataclass
 class FrameCandidates:
     """The frame search's candidates for one shape (:meth:`Rigger.candidates`) and what
     scores them; :meth:`score` with the shipped weights is what :meth:`Rigger.frame` picks by.
@@ -574,12 +561,11 @@ class Rigger:
         levels: int = NUM_LEVELS,
         samples: int = 1,
         mirror: bool = False,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Fine stage on (S, 3) working-frame points -> (latents, bone tokens, outputs (B, 52, 18),
-        the sampled points (B, N, 3) and their normals or None) in one batch: ``samples`` point
-        samples of the shape (hand-focused, seeded), followed with ``mirror`` by the mirror
-        images (x -> -x) of the same samples (B = ``samples``, doubled); ``levels`` = 1 decodes
-        the hips only."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Fine stage on (S, 3) working-frame points -> (latents, bone tokens, outputs (B, 52, 18))
+        in one batch: ``samples`` point samples of the shape (hand-focused, seeded), followed
+        with ``mirror`` by the mirror images (x -> -x) of the same samples (B = ``samples``,
+        doubled); ``levels`` = 1 decodes the hips only."""
         gen = torch.Generator(device="cpu").manual_seed(seed + 1)
         n = min(self.model.cfg.fine.num_points, pts_w.shape[0])
         idx = hand_focus_indices(
@@ -598,7 +584,7 @@ class Rigger:
             x, index = torch.cat([x, x * s]), torch.cat([index, index])
             nx = None if nx is None else torch.cat([nx, nx * s])
         with self.amp:
-            return *self.model.fine(x, nx, levels=levels, latent_index=index), x, nx
+            return self.model.fine(x, nx, levels=levels, latent_index=index)
 
     @torch.no_grad()
     def bones(
@@ -609,11 +595,11 @@ class Rigger:
         seed: int = 0,
         mirror: bool = True,
         samples: int = FINE_SAMPLES,
-    ) -> tuple[WeightContext, BoneOutputs]:
-        """The full fine stage (:meth:`fine`) -> (the weight decoder's context, bones). The
-        context holds the latents and tokens of the K = ``samples`` point samples side by side:
-        the decoder's cross-attention then pools the samples in one pass (identical samples
-        would give exactly one sample's weights): on 32 held-out meshes
+    ) -> tuple[torch.Tensor, torch.Tensor, BoneOutputs]:
+        """The full fine stage (:meth:`fine`) -> (latents (1, K·M, C), bone tokens (1, K·52, C),
+        bones): the latents and tokens of the K = ``samples`` point samples side by side, the
+        weight decoder's context. Its cross-attention then pools the samples in one pass
+        (identical samples would give exactly one sample's weights): on 32 held-out meshes
         in their true frame the median weight error fell 0.0824 -> 0.0795, for 0.3-0.5 s
         more per 100k queries on the 2-core CPU (model card, session 19).
 
@@ -624,24 +610,20 @@ class Rigger:
         lowered the joint error of 22 of 32 held-out meshes (mean 2.85 -> 2.82 % of height
         with their true up).
         """
-        lat, tokens, out, x, nx = self.fine(pts_w, nrm_w, hands, seed, samples=samples, mirror=mirror)
+        lat, tokens, out = self.fine(pts_w, nrm_w, hands, seed, samples=samples, mirror=mirror)
         raw = out.float()
         parts = [BoneOutputs.from_raw(raw[:samples])]
         if mirror:
             parts.append(BoneOutputs.from_raw(raw[samples:]).mirrored())
         width = lat.shape[-1]
-        context = WeightContext(
-            lat[:samples].reshape(1, -1, width),
-            tokens[:samples].reshape(1, -1, width),
-            x[:1],
-            None if nx is None else nx[:1],
-        )
-        return context, BoneOutputs.mean(parts)
+        context = lat[:samples].reshape(1, -1, width), tokens[:samples].reshape(1, -1, width)
+        return *context, BoneOutputs.mean(parts)
 
     @torch.no_grad()
     def weights(
         self,
-        context: WeightContext,
+        lat: torch.Tensor,
+        tokens: torch.Tensor,
         bones: BoneOutputs,
         queries: torch.Tensor,
         normals: torch.Tensor | None,
@@ -650,7 +632,7 @@ class Rigger:
         """Top-4 post-processed weights of (Q, 3) working-frame queries, ``chunk`` at a time."""
         dec = self.model.fine.weights
         with self.amp:
-            ctx = dec.context(context.latents, context.tokens, context.points, context.normals)
+            ctx = dec.context(lat, tokens)
         idx, val = [], []
         for lo in range(0, queries.shape[0], chunk):
             q = queries[lo : lo + chunk][None]
@@ -694,7 +676,7 @@ class Rigger:
             m = fix @ m
             pts_w, hands, anchors = pts_w @ fix.T, hands @ fix.T, anchors @ fix.T
             nrm_w = None if nrm_w is None else nrm_w @ fix.T
-        context, bones = self.bones(pts_w, nrm_w, hands, seed, mirror, samples)
+        lat, tokens, bones = self.bones(pts_w, nrm_w, hands, seed, mirror, samples)
 
         q = _tensor(shape.queries, dev)
         q_w = to_frame(q, centre, scale, m)
@@ -707,7 +689,7 @@ class Rigger:
                     for lo in range(0, len(q_w), chunk)
                 ]
             )
-        w_idx, w_val = self.weights(context, bones, q_w, qn_w, chunk)
+        w_idx, w_val = self.weights(lat, tokens, bones, q_w, qn_w, chunk)
         return self.assemble(centre, scale, m, bones, q_w, w_idx, w_val)
 
     @staticmethod

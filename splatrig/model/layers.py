@@ -8,8 +8,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .geometry import gather_points, nearest_neighbours
-
 
 class FourierEncoding(nn.Module):
     """(..., D) -> (..., D * (1 + 2F)): raw values plus sin/cos at ``2^k * pi * scale``."""
@@ -65,55 +63,6 @@ class Attention(nn.Module):
 class MLP(nn.Sequential):
     def __init__(self, dim: int, hidden: int, out: int | None = None) -> None:
         super().__init__(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, out or dim))
-
-
-class LocalGeometry(nn.Module):
-    """A point's surface neighbourhood -> (B, Q, C): its k nearest context points' offsets
-    (in units of ``radius``), distances and normals, and how far their normals turn from
-    its own, through one shared MLP and a max over the k (a PointNet on the neighbourhood).
-
-    The shape latents are a few hundred points, a few percent of the height apart; this is
-    what the weight decoder sees of finer structure (adjacent fingers, a sleeve over an arm,
-    the gap between the legs). The output layer starts at zero, so adding the module to a
-    trained decoder leaves its outputs as they were.
-    """
-
-    FEATURES = 8
-
-    def __init__(self, dim: int, k: int, radius: float = 0.1, hidden: int = 64) -> None:
-        super().__init__()
-        self.k = k
-        self.radius = radius
-        self.mlp = MLP(self.FEATURES, hidden, hidden)
-        self.out = nn.Linear(hidden, dim)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
-
-    def forward(
-        self,
-        points: torch.Tensor,
-        normals: torch.Tensor | None,
-        ctx_points: torch.Tensor,
-        ctx_normals: torch.Tensor | None,
-    ) -> torch.Tensor:
-        """(B, Q, 3) points (+ normals), (B, N, 3) context points (+ normals; None: zero
-        vectors) -> (B, Q, C)."""
-        with torch.no_grad():
-            idx = nearest_neighbours(points, ctx_points, self.k)  # (B, Q, k)
-        b, q, k = idx.shape
-        flat = idx.reshape(b, q * k)
-        off = (
-            gather_points(ctx_points.float(), flat).view(b, q, k, 3) - points.float()[:, :, None]
-        ) / self.radius
-        if ctx_normals is None:
-            n_j = off.new_zeros(b, q, k, 3)
-        else:
-            n_j = gather_points(ctx_normals.float(), flat).view(b, q, k, 3)
-        n_i = off.new_zeros(b, q, 1, 3) if normals is None else normals.float()[:, :, None]
-        feats = torch.cat(
-            [off, off.norm(dim=-1, keepdim=True), n_j, (n_i * n_j).sum(-1, keepdim=True)], dim=-1
-        )
-        return self.out(self.mlp(feats).amax(dim=2))
 
 
 class Block(nn.Module):

@@ -38,7 +38,7 @@ from .geometry import (
     rotation_from_6d,
     segment_features,
 )
-from .layers import Block, FourierEncoding, LocalGeometry, NormalAttention
+from .layers import Block, FourierEncoding, NormalAttention
 
 #: Per-bone output layout of the fine bone decoder.
 POSED_HEAD, POSED_TAIL, REST_HEAD, REST_TAIL = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -76,8 +76,6 @@ class NetConfig:
     weight_mlp_ratio: int = 2
     critic: bool = False
     coarse_turns: bool = False
-    #: Neighbours the weight decoder reads per point (:class:`~.layers.LocalGeometry`); 0: none.
-    weight_neighbours: int = 0
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -93,7 +91,6 @@ class NetConfig:
             weight_mlp_ratio=d["weight_mlp_ratio"],
             critic=d.get("critic", False),  # weights from before the critic have none
             coarse_turns=d.get("coarse_turns", False),  # nor from before the turn classifier
-            weight_neighbours=d.get("weight_neighbours", 0),  # nor from before local geometry
         )
 
 
@@ -286,17 +283,13 @@ def _place_rows(
 
 class WeightDecoder(nn.Module):
     """Per-point blend-weight logits from the point, its offsets to the predicted bone
-    segments, the shape latents and the bone tokens, and (``neighbours`` > 0) its
-    neighbourhood among the shape's surface sample (:class:`~.layers.LocalGeometry`)."""
+    segments, the shape latents and the bone tokens."""
 
-    def __init__(self, width: int, heads: int, ctx_width: int, mlp_ratio: int, neighbours: int = 0) -> None:
+    def __init__(self, width: int, heads: int, ctx_width: int, mlp_ratio: int) -> None:
         super().__init__()
         self.encoding = FourierEncoding()
         self.embed = NormalAttention(width, heads, self.encoding)
         self.skeleton = nn.Linear(NUM_BONES * 5, width)
-        self.local: LocalGeometry | None = None
-        if neighbours:
-            self.add_local(neighbours)
         blocks = {"cross": True, "self_attn": False, "ctx_dim": ctx_width, "mlp_ratio": mlp_ratio}
         self.latent_block = Block(width, heads, **blocks)
         self.bone_block = Block(width, heads, **blocks)
@@ -304,25 +297,9 @@ class WeightDecoder(nn.Module):
         self.head = nn.Linear(width, NUM_BONES)
         self.distance_gain = nn.Parameter(torch.tensor(10.0))
 
-    def add_local(self, neighbours: int) -> None:
-        """Give the decoder the (untrained, zero-output) neighbourhood module."""
-        dev = self.skeleton.weight.device
-        self.local = LocalGeometry(self.skeleton.out_features, neighbours).to(dev)
-
-    def context(
-        self,
-        latents: torch.Tensor,
-        bone_tokens: torch.Tensor,
-        points: torch.Tensor | None = None,
-        normals: torch.Tensor | None = None,
-    ) -> tuple:
-        """Everything the decoder reads of one shape besides the query points, computed once
-        per shape: keys/values of the latents (B, M, C) and bone tokens (B, 52·K, C), and the
-        surface sample (B, N, 3) (+ normals) that the neighbourhoods are taken from (needed
-        where the decoder reads neighbourhoods)."""
-        if self.local is not None and points is None:
-            raise ValueError("this weight decoder reads neighbourhoods: pass the shape's surface sample")
-        return self.latent_block.context(latents), self.bone_block.context(bone_tokens), (points, normals)
+    def context(self, latents: torch.Tensor, bone_tokens: torch.Tensor) -> tuple:
+        """Keys/values of both contexts, computed once per shape."""
+        return self.latent_block.context(latents), self.bone_block.context(bone_tokens)
 
     def forward(
         self,
@@ -336,8 +313,6 @@ class WeightDecoder(nn.Module):
         seg = segment_features(points.float(), heads.float(), tails.float())
         h = self.embed(points, normals)
         h = h + self.skeleton(seg.flatten(-2).to(h.dtype))
-        if self.local is not None:
-            h = h + self.local(points, normals, *context[2]).to(h.dtype)
         h = self.latent_block(h, kv=context[0])
         h = self.bone_block(h, kv=context[1])
         h = self.norm(h).float()
@@ -348,18 +323,11 @@ class WeightDecoder(nn.Module):
 class FineNet(nn.Module):
     """Working-frame points (+ normals) -> bones, pose-to-rest rotations, blend weights."""
 
-    def __init__(
-        self,
-        cfg: StageConfig,
-        weight_width: int,
-        weight_heads: int,
-        weight_mlp_ratio: int,
-        neighbours: int = 0,
-    ) -> None:
+    def __init__(self, cfg: StageConfig, weight_width: int, weight_heads: int, weight_mlp_ratio: int) -> None:
         super().__init__()
         self.encoder = ShapeEncoder(cfg, use_normals=True)
         self.bones = BoneDecoder(cfg)
-        self.weights = WeightDecoder(weight_width, weight_heads, cfg.width, weight_mlp_ratio, neighbours)
+        self.weights = WeightDecoder(weight_width, weight_heads, cfg.width, weight_mlp_ratio)
 
     def forward(
         self,
@@ -470,5 +438,5 @@ class RigModel(nn.Module):
         self.cfg = cfg or NetConfig()
         self.coarse = CoarseNet(self.cfg.coarse, self.cfg.coarse_turns)
         c = self.cfg
-        self.fine = FineNet(c.fine, c.weight_width, c.weight_heads, c.weight_mlp_ratio, c.weight_neighbours)
+        self.fine = FineNet(c.fine, c.weight_width, c.weight_heads, c.weight_mlp_ratio)
         self.critic = FrameCritic(c.fine.width, c.fine.heads) if c.critic else None

@@ -14,8 +14,7 @@ resumes from ``OUT/ckpt.pt`` (full state), or, where that was lost, from the exp
 shards (``--init SHARDS --init-progress``: weights and progress, the optimizer afresh).
 ``--part coarse`` / ``--part weights`` fine-tune one part alone; ``--part critic`` adds
 the frame critic to trained weights and trains it alone (the rest frozen);
-``--coarse-turns`` adds the coarse stage's turn classifier (:class:`~.network.CoarseNet`),
-``--weight-neighbours`` the weight decoder's neighbourhood module (:class:`~.layers.LocalGeometry`).
+``--coarse-turns`` adds the coarse stage's turn classifier (:class:`~.network.CoarseNet`).
 Every ``--val-every`` steps the held-out set (fixed seeds, never trained on) is scored
 and a row is appended to ``OUT/curve.csv``.
 """
@@ -108,12 +107,7 @@ class TrainStep(nn.Module):
     PARTS = ("all", "coarse", "weights", "critic")
 
     def __init__(
-        self,
-        model: RigModel,
-        part: str = "all",
-        own_skeleton: bool = False,
-        coarse_turns: bool = False,
-        weight_neighbours: int = 0,
+        self, model: RigModel, part: str = "all", own_skeleton: bool = False, coarse_turns: bool = False
     ) -> None:
         super().__init__()
         if part not in self.PARTS:
@@ -122,8 +116,6 @@ class TrainStep(nn.Module):
             raise ValueError(f"own_skeleton applies to part 'all' only, not {part!r}")
         if coarse_turns and part not in ("all", "coarse"):
             raise ValueError(f"coarse_turns needs a part that trains the coarse stage, not {part!r}")
-        if weight_neighbours and part not in ("all", "weights"):
-            raise ValueError(f"weight_neighbours needs a part that trains the weight decoder, not {part!r}")
         self.model = model
         self.part = part
         self.own_skeleton = own_skeleton
@@ -135,9 +127,6 @@ class TrainStep(nn.Module):
         if coarse_turns and model.coarse.turn_head is None:
             model.cfg = dataclasses.replace(model.cfg, coarse_turns=True)
             model.coarse.add_turn_head()
-        if weight_neighbours and model.fine.weights.local is None:
-            model.cfg = dataclasses.replace(model.cfg, weight_neighbours=weight_neighbours)
-            model.fine.weights.add_local(weight_neighbours)
         prefix = {"all": "", "coarse": "coarse.", "weights": "fine.weights.", "critic": "critic."}[part]
         for name, param in model.named_parameters():
             param.requires_grad_(name.startswith(prefix))
@@ -173,7 +162,7 @@ class TrainStep(nn.Module):
                 skeleton = free[..., :6]
             else:
                 skeleton = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
-        ctx = fine.weights.context(lat, tokens, t.points, t.normals)
+        ctx = fine.weights.context(lat, tokens)
         logits = fine.weights(t.points, t.normals, skeleton[..., POSED_HEAD], skeleton[..., POSED_TAIL], ctx)
         with torch.autocast(t.points.device.type, enabled=False):  # losses in fp32
             terms = fine_loss(out.float(), logits.float(), t)
@@ -187,7 +176,7 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     """Free-running validation of both stages on one batch (fine stage in the true frame)."""
     _, frame, turns = model.coarse(t.coarse_points)
     lat, tokens, out = model.fine(t.points, t.normals)
-    ctx = model.fine.weights.context(lat, tokens, t.points, t.normals)
+    ctx = model.fine.weights.context(lat, tokens)
     logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
@@ -280,13 +269,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="with --part all or coarse: add the coarse stage's turn classifier where the --init "
         "weights lack it, and train it",
     )
-    p.add_argument(
-        "--weight-neighbours",
-        type=int,
-        default=0,
-        help="with --part all or weights: give the weight decoder each point's K nearest surface "
-        "samples (LocalGeometry) where the --init weights lack it",
-    )
     return p.parse_args(argv)
 
 
@@ -324,14 +306,8 @@ def main(argv: list[str] | None = None) -> None:
             state = {k: notes.get(k, v) for k, v in state.items()}
     else:
         model = RigModel(NetConfig.from_json(args.config) if args.config else NetConfig()).to(device)
-    step_fn = TrainStep(
-        model,
-        part=args.part,
-        own_skeleton=args.own_skeleton,
-        coarse_turns=args.coarse_turns,
-        weight_neighbours=args.weight_neighbours,
-    )
-    cfg = model.cfg  # after TrainStep, which may add the critic, the turn classifier or local geometry
+    step_fn = TrainStep(model, part=args.part, own_skeleton=args.own_skeleton, coarse_turns=args.coarse_turns)
+    cfg = model.cfg  # after TrainStep, which may add the critic or the turn classifier
     trained = [q for q in model.parameters() if q.requires_grad]
     opt = torch.optim.AdamW(trained, lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
     if ckpt_path.exists():
