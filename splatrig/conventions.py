@@ -10,8 +10,11 @@
   ``"-z"``) or three numbers (:func:`axis_vector`); where a file format's
   specification fixes it (glTF 2.0 and VRM: +Y), ``"auto"`` takes it from there
   (:data:`FORMAT_UP`, :func:`up_hint`). Where the user also knows which way the character
-  faces, it is named the same way (:func:`forward_hint`). Formats' facing rules are not
-  used: files break them (of the seven validation characters, one glTF faces +X).
+  faces, it is named the same way (:func:`forward_hint`). A format's facing rule
+  (:data:`FORMAT_FRONT`) is no hint, since files break it (of the seven validation
+  characters, one glTF faces +X), but it breaks the one tie the frame search cannot: a
+  facing found more than :data:`FRONT_TIE_DEG` degrees from the format's front is taken
+  for the search's front/back confusion and turned to that front (:func:`front_prior`).
 * **Units**: canonical space keeps the input's length unit (scale 1 unless the user
   asks otherwise); the rig records the unit name. Motion clips are rescaled by leg
   length, so no absolute unit is ever assumed.
@@ -38,8 +41,17 @@ LEFT = np.array([1.0, 0.0, 0.0])
 FORMAT_UP = {".glb": "+y", ".gltf": "+y", ".vrm": "+y"}
 
 
+#: The way a character faces where a format's specification says so, by format: glTF 2.0
+#: ("the front of a glTF asset faces +Z"), VRM 1.0 (+Z, as glTF) and VRM 0.x (-Z).
+FORMAT_FRONT = {"gltf": "+z", "vrm1": "+z", "vrm0": "-z"}
+
 #: A forward hint must lie at least this far from the up hint (degrees).
 MIN_FORWARD_TO_UP = 45.0
+
+#: A searched facing this far or farther from the format's front (degrees) is the search's
+#: front/back confusion (a character's skeleton fits it about as well facing either way),
+#: not a character turned sideways, which the search tells apart: so it is turned round.
+FRONT_TIE_DEG = 135.0
 
 
 def axis_vector(spec: str | Sequence[float], name: str = "up") -> np.ndarray:
@@ -86,13 +98,14 @@ def up_hint(spec: str | Sequence[float] | None, path: str | os.PathLike | None =
 def forward_hint(spec: str | Sequence[float] | None, up: np.ndarray | None) -> np.ndarray | None:
     """The direction the character faces, where the user knows it: (3,) unit vector, or None.
 
-    ``spec``: None (unknown: the frame search decides) or an axis / three numbers
+    ``spec``: None, ``"auto"`` or ``"any"`` (unknown: the frame search decides; see
+    :func:`front_prior` for what ``"auto"`` adds) or an axis / three numbers
     (:func:`axis_vector`). It completes an ``up`` hint into the whole frame, so ValueError
     without one (a facing alone leaves upside down open, and measured worse than no hint
     on posed characters), for a facing within :data:`MIN_FORWARD_TO_UP` degrees of the up,
     and for anything that is not a direction.
     """
-    if spec is None:
+    if spec is None or (isinstance(spec, str) and spec.strip().lower() in ("auto", "any")):
         return None
     v = axis_vector(spec, "forward")
     if up is None:
@@ -100,6 +113,25 @@ def forward_hint(spec: str | Sequence[float] | None, up: np.ndarray | None) -> n
     if abs(float(v @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP)):
         raise ValueError(f"the forward direction {spec!r} lies along the up direction; give one across it")
     return v
+
+
+def front_prior(
+    spec: str | Sequence[float] | None, up: np.ndarray | None, front: np.ndarray | None
+) -> np.ndarray | None:
+    """The format's front as the frame search's front/back tie-break (:data:`FRONT_TIE_DEG`),
+    where it applies: (3,) unit vector, or None.
+
+    Only with ``spec`` ``"auto"`` (no forward hint, the format's rule wanted), an ``up`` in
+    use and a ``front`` (the input's declared facing, e.g. :attr:`splatrig.mesh.Mesh.front`)
+    across it: a front along the up (a glTF file given ``--up +z``) says nothing.
+    """
+    if not (isinstance(spec, str) and spec.strip().lower() == "auto") or up is None or front is None:
+        return None
+    f = np.asarray(front, dtype=np.float64)
+    if abs(float(f @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP)):
+        return None
+    f = f - (f @ up) * up  # the facing is searched across the up only
+    return f / np.linalg.norm(f)
 
 
 def _nearest_axis(v: np.ndarray) -> tuple[str, float]:

@@ -43,6 +43,10 @@ class Mesh:
         source: the flattened ``trimesh.Trimesh`` (materials, textures, vertex colours),
             for exporters; its vertices are ``vertices``.
         path: the file it came from.
+        front: (3,) the direction the character faces by its format's specification
+            (:attr:`~splatrig.evaluation.gltf_skin.GltfDocument.front`: glTF +Z, VRM 0.x
+            -Z), or None where the format has no such rule; the frame search's front/back
+            tie-break (:func:`splatrig.rig`'s ``forward``).
     """
 
     vertices: np.ndarray
@@ -51,6 +55,7 @@ class Mesh:
     uv: np.ndarray | None = None
     source: Any = field(default=None, repr=False)
     path: str = ""
+    front: np.ndarray | None = None
 
     @property
     def bounds(self) -> np.ndarray:
@@ -58,14 +63,15 @@ class Mesh:
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
 
 
-def _bind_placed_gltf(path: Path) -> tuple[Any, str] | None:
-    """For a glTF-family file with skinned meshes, the file's JSON rewritten so that each
-    skinned mesh node is a scene root placed by its skin's bind pose, with every buffer
-    inlined (to load with trimesh as ``gltf``); ``None`` when nothing is skinned or the
-    skin cannot be evaluated (then trimesh's plain node placement is used)."""
-    from .evaluation.gltf_skin import GltfDocument, load_skinned
+def _bind_placed_gltf(gl: Any) -> tuple[Any, str] | None:
+    """For a glTF-family file (its :class:`~splatrig.evaluation.gltf_skin.GltfDocument`) with
+    skinned meshes, the file's JSON rewritten so that each skinned mesh node is a scene root
+    placed by its skin's bind pose, with every buffer inlined (to load with trimesh as
+    ``gltf``); ``None`` when nothing is skinned or the skin cannot be evaluated (then
+    trimesh's plain node placement is used)."""
+    from .evaluation.gltf_skin import load_skinned
 
-    gl = GltfDocument(path)
+    path = gl.path
     doc = copy.deepcopy(gl.json)
     nodes = doc.get("nodes", [])
     scene = doc.get("scenes", [{}])[doc.get("scene", 0)]
@@ -105,8 +111,15 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     if path.suffix.lower() == ".ply":
         read_header(path)  # refuses broken headers and impossible counts before trimesh allocates
     file_type = _GLTF_TYPES.get(path.suffix.lower())
+    front = None
     try:
-        patched = _bind_placed_gltf(path) if file_type else None
+        patched = None
+        if file_type:
+            from .evaluation.gltf_skin import GltfDocument
+
+            gl = GltfDocument(path)
+            front = gl.front
+            patched = _bind_placed_gltf(gl)
         source, kind = patched or (path, file_type)
         resolver = trimesh.resolvers.FilePathResolver(path)
         scene = trimesh.load_scene(source, file_type=kind, resolver=resolver, process=False)
@@ -124,7 +137,7 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     uv = getattr(mesh.visual, "uv", None)
     uv = np.ascontiguousarray(uv, dtype=np.float32) if uv is not None and len(uv) == len(vertices) else None
     normals = np.ascontiguousarray(mesh.vertex_normals, dtype=np.float32)
-    return Mesh(vertices, faces, normals, uv, mesh, os.fspath(path))
+    return Mesh(vertices, faces, normals, uv, mesh, os.fspath(path), front)
 
 
 def _vertex_names(path: str | os.PathLike) -> tuple[set[str], bool]:

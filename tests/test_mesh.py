@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,21 @@ def test_glb_scene_bakes_node_transforms(tmp_path: Path) -> None:
     assert m.vertices.shape == (8, 3) and m.faces.shape == (8, 3)
     assert np.allclose(m.bounds, [[0, 0, 0], [11, 1, 1]])
     assert m.faces.max() == 7  # the second copy's faces index its own vertices
+
+
+def test_gltf_family_files_declare_their_front(tmp_path: Path) -> None:
+    """glTF and VRM 1.0 face +Z by their specifications, VRM 0.x -Z; other formats say nothing."""
+    from splatrig.evaluation.gltf_skin import GltfDocument
+
+    trimesh.Trimesh(TETRA_V, TETRA_F, process=False).export(tmp_path / "t.glb")
+    np.testing.assert_array_equal(load_mesh(tmp_path / "t.glb").front, [0, 0, 1])
+    trimesh.Trimesh(TETRA_V, TETRA_F, process=False).export(tmp_path / "t.obj")
+    assert load_mesh(tmp_path / "t.obj").front is None
+    for used, front in (([], [0, 0, 1]), (["VRM"], [0, 0, -1]), (["VRMC_vrm"], [0, 0, 1])):
+        (tmp_path / "d.gltf").write_text(json.dumps({"asset": {"version": "2.0"}, "extensionsUsed": used}))
+        np.testing.assert_array_equal(GltfDocument(tmp_path / "d.gltf").front, front)
+    if (CHARACTERS / "godette.vrm").exists():  # a real VRM 0.x file
+        np.testing.assert_array_equal(load_mesh(CHARACTERS / "godette.vrm").front, [0, 0, -1])
 
 
 def test_mesh_ply_is_a_mesh_and_splat_ply_is_splats(tmp_path: Path) -> None:

@@ -385,7 +385,7 @@ def test_an_even_subset_of_splat_centres_sets_the_frame_normalisation(tiny_model
     pts = capsules["points"][0].numpy()
     seen = []
     frame = rigger.frame
-    rigger.frame = lambda points, *a: seen.append((points, a[-1])) or frame(points, *a)
+    rigger.frame = lambda points, *a, **k: seen.append((points, k["even"])) or frame(points, *a, **k)
     for uniform in (True, False):
         rigger.rig_points(ShapeInput(pts, None, pts, None, uniform=uniform))
     (mesh, no_subset), (splats, subset) = seen
@@ -537,6 +537,33 @@ def test_frame_search_keeps_to_a_forward_hint(tiny_model, capsules):
         rigger.frame(pts, forward=eye[2])
 
 
+def test_a_declared_front_turns_only_a_backwards_facing(tiny_model, capsules):
+    """A format's front (``frame(front=...)``) turns a searched frame that faces 135° or more
+    away from it to the frame it gives as a forward hint, and leaves any other pick alone,
+    the same frame to the last bit; a forward hint overrules it."""
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][1]
+    up = torch.tensor([0.0, 1.0, 0.0])
+    searched = rigger.frame(pts, up=up)[2]
+    facing = searched[2] - (searched[2] @ up) * up
+    facing = facing / facing.norm()
+    side = torch.linalg.cross(up, facing)
+
+    def yawed(degrees: float) -> torch.Tensor:
+        a = np.radians(degrees)
+        return float(np.cos(a)) * facing + float(np.sin(a)) * side
+
+    for degrees in (0.0, 90.0, -120.0, 130.0):  # within 135°: the search's pick stands
+        assert torch.equal(rigger.frame(pts, up=up, front=yawed(degrees))[2], searched)
+    for degrees in (180.0, 140.0, -150.0):  # a front/back confusion: turned to the front
+        front = yawed(degrees)
+        m = rigger.frame(pts, up=up, front=front)[2]
+        assert float(m[2] @ front) > np.cos(FORWARD_TOLERANCE) - 1e-5
+        assert float(m[1] @ up) > np.cos(np.radians(30.0)) - 1e-5
+    told = rigger.frame(pts, up=up, forward=side)[2]
+    assert torch.equal(rigger.frame(pts, up=up, forward=side, front=-side)[2], told)
+
+
 def test_admissible_frames_keep_to_both_hints():
     yaw = G.yaw_rotation(torch.arange(36) * (np.pi / 18))  # W faces (-sin a, 0, cos a), 10° steps
     up, forward = torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 1.0])
@@ -584,6 +611,22 @@ def test_up_hints_are_parsed_or_refused_by_name(tmp_path):
         with pytest.raises(SplatrigError, match="lies along the up") as e:
             rig(path, up="-z", forward=along)
         assert e.value.path == str(path)
+
+
+def test_a_format_front_is_a_tie_break_only_where_it_can_be():
+    """``front_prior``: the declared front, made level, only for ``forward="auto"`` with an up
+    and a front across it; "auto" and "any" are no forward hint."""
+    from splatrig.conventions import axis_vector, forward_hint, front_prior
+
+    up, z = axis_vector("+y"), axis_vector("+z")
+    assert forward_hint("auto", up) is None and forward_hint("ANY", up) is None
+    np.testing.assert_allclose(front_prior("auto", up, z), [0, 0, 1])
+    np.testing.assert_allclose(front_prior("auto", up, [0.0, 0.5, -1.0]), [0, 0, -1])  # levelled
+    assert front_prior("auto", None, z) is None  # no up: nothing to be across
+    assert front_prior("auto", up, None) is None  # the format declares none (PLY, OBJ)
+    assert front_prior("auto", axis_vector("+z"), z) is None  # a glTF told --up +z
+    for spec in ("any", None, "+z"):  # searched, or the user's own word
+        assert front_prior(spec, up, z) is None
 
 
 def test_mirror_disagreement_is_zero_only_for_a_true_mirror_image():

@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--forward",
         metavar="AXIS",
-        help="when rigging automatically: the direction the characters face (see splatrig rig)",
+        default="auto",
+        help="when rigging automatically: the direction the characters face (see splatrig rig; default auto)",
     )
     p.add_argument("--start", type=int, default=0, help="first output frame (after --fps resampling)")
     p.add_argument("--stop", type=int, default=None, help="end output frame (exclusive)")
@@ -96,7 +97,7 @@ def find_rig(
     single: bool,
     device: str,
     up: str | None = "auto",
-    forward: str | None = None,
+    forward: str | None = "auto",
 ):
     """The rig for ``inp``: the given file, ``NAME.rig.safetensors`` in a given folder or
     beside the input, else :func:`splatrig.rig` on the loaded ``character`` (``up`` and

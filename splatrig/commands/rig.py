@@ -31,9 +31,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--forward",
         metavar="AXIS",
+        default="auto",
         help="the direction the characters face where known (+z, --forward=-x, or x,y,z; needs "
         "an up: --up, or a glTF/GLB/VRM file): the frame is then the hinted one; give it when a "
-        "rig comes out facing backwards",
+        "rig comes out facing backwards; 'auto' (default): searched, but a glTF/GLB/VRM "
+        "character found facing away from its format's front (glTF +Z, VRM 0.x -Z) is turned "
+        "to it; 'any': searched",
     )
     p.add_argument(
         "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"

@@ -52,6 +52,8 @@ class Case:
         rest_heads: (52, 3) T-pose heads (canonical; absent bones get their parent's).
         tolerance: (52,) local shape diameter τ of each present joint (NaN where absent).
         height: the character's bind-pose height (the normaliser of every distance).
+        front: (3,) the way the file's format says the character faces (mesh cases, which
+            are the file; :attr:`~splatrig.mesh.Mesh.front`), None for splats.
     """
 
     name: str
@@ -67,6 +69,7 @@ class Case:
     rest_heads: np.ndarray
     tolerance: np.ndarray
     height: float
+    front: np.ndarray | None = None
 
     @property
     def kind(self) -> str:
@@ -220,6 +223,7 @@ def make_case(
         rest_heads=rest_heads,
         tolerance=tol,
         height=truth.character.height,
+        front=truth.character.front if gaussians is None else None,
     )
 
 

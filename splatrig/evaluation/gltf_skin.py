@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..conventions import xyzw_to_wxyz
+from ..conventions import FORMAT_FRONT, axis_vector, xyzw_to_wxyz
 from ..errors import SplatrigError
 from ..quaternion import from_matrix, normalize, to_matrix
 
@@ -84,6 +84,15 @@ class GltfDocument:
                     raise SplatrigError(f"external buffer {uri!r} is missing", path) from None
         if "KHR_draco_mesh_compression" in self.json.get("extensionsRequired", []):
             raise SplatrigError("Draco-compressed meshes are not supported", path)
+
+    @property
+    def front(self) -> np.ndarray:
+        """(3,) the way the character faces by the file's specification
+        (:data:`~splatrig.conventions.FORMAT_FRONT`): VRM 0.x (its ``VRM`` extension) -Z,
+        glTF 2.0 and VRM 1.0 (``VRMC_vrm``) +Z."""
+        used = set(self.json.get("extensionsUsed", [])) | set(self.json.get("extensions", {}))
+        kind = "vrm1" if "VRMC_vrm" in used else "vrm0" if "VRM" in used else "gltf"
+        return axis_vector(FORMAT_FRONT[kind])
 
     def accessor(self, index: int) -> np.ndarray:
         """Decode accessor ``index`` to ``(count, width)`` (float64 when normalised/float)."""
@@ -239,6 +248,8 @@ class SkinnedCharacter:
         nodes: the whole node tree (rest pose = the file's default node transforms).
         animations: the file's animations.
         humanoid: VRM humanoid map (VRM bone name -> node name), empty for plain glTF.
+        front: (3,) the way the character faces by the file's specification
+            (:attr:`GltfDocument.front`).
     """
 
     path: Path
@@ -257,6 +268,7 @@ class SkinnedCharacter:
     nodes: NodeTree
     animations: list[Animation] = field(default_factory=list)
     humanoid: dict[str, str] = field(default_factory=dict)
+    front: np.ndarray = field(default_factory=lambda: axis_vector(FORMAT_FRONT["gltf"]))
 
     @property
     def height(self) -> float:
@@ -552,6 +564,7 @@ def load_skinned(path: str | os.PathLike) -> SkinnedCharacter:
         nodes=tree,
         animations=_animations(gl),
         humanoid=_humanoid(doc, node_names),
+        front=gl.front,
     )
 
 

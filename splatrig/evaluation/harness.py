@@ -65,11 +65,12 @@ class Result:
 
 
 def ours(
-    case: Case, weights: str | Path | None = None, up: str | None = None, forward: str | None = None
+    case: Case, weights: str | Path | None = None, up: str | None = None, forward: str | None = "auto"
 ) -> Prediction:
     """Our rig of the case's input through :func:`splatrig.rig` (network ``weights``, default the
-    shipped ones; ``up`` and ``forward`` hints, default none); raises BaselineUnavailable when
-    it cannot run."""
+    shipped ones; ``up`` and ``forward`` hints, default none and :func:`splatrig.rig`'s
+    ``"auto"``: a mesh case carries its file's front); raises BaselineUnavailable when it
+    cannot run."""
     try:
         from splatrig import rig as rig_fn
     except ImportError as e:
@@ -82,7 +83,9 @@ def ours(
         import trimesh
 
         normals = trimesh.Trimesh(case.points, case.faces, process=False).vertex_normals
-        target = Mesh(case.points.astype(np.float32), case.faces, normals.astype(np.float32))
+        target = Mesh(
+            case.points.astype(np.float32), case.faces, normals.astype(np.float32), front=case.front
+        )
     try:
         # Every case is a humanoid by construction: score the rig, never the refusal.
         rigged, _ = rig_fn(target, rest=False, weights=weights, check_humanoid=False, up=up, forward=forward)

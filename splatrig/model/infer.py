@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from ..conventions import axis_name, forward_hint, up_hint
+from ..conventions import FRONT_TIE_DEG, axis_name, forward_hint, front_prior, up_hint
 from ..errors import SplatrigError
 from ..gaussians import Gaussians
 from ..rigfile import Rig
@@ -241,6 +241,11 @@ class FrameCandidates:
         return int(self.top[self.score().argmin()])
 
 
+def _backwards(frame: torch.Tensor, front: torch.Tensor) -> bool:
+    """Whether the frame (3, 3) faces (its +z row) :data:`FRONT_TIE_DEG` or more from ``front`` (3,)."""
+    return float(frame[2] @ front.to(frame)) <= math.cos(math.radians(FRONT_TIE_DEG))
+
+
 def _require_up(up: object | None, forward: object | None) -> None:
     """The frame search's hints: a forward hint completes an up hint, it cannot stand alone."""
     if forward is not None and up is None:
@@ -341,6 +346,7 @@ class Rigger:
         up: torch.Tensor | None = None,
         forward: torch.Tensor | None = None,
         even: torch.Tensor | None = None,
+        front: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Coarse stage on (S, 3) shape points, checked by the fine stage.
 
@@ -361,7 +367,10 @@ class Rigger:
         (:func:`~.geometry.upright_frames`), so that only the facing is searched. A
         ``forward`` hint (3,) (the unit direction the character faces; only with ``up``)
         completes the frame, which is then the hinted one; the coarse frame competes where
-        it keeps to the hints (:func:`admissible`).
+        it keeps to the hints (:func:`admissible`). Without one, a ``front`` (3,) (the facing
+        the input's format declares, with ``up``; :func:`~splatrig.conventions.front_prior`)
+        breaks the front/back tie: a picked frame facing :data:`FRONT_TIE_DEG` degrees or
+        more away from it is replaced by the frame that ``front`` as a forward hint gives.
 
         Returns centre (3,), scale (), rotation M (3, 3) normalised-input -> W, and the rough
         bone heads (52, 3) in W, which centre the hand cubes and orient the normals. Where the
@@ -381,6 +390,9 @@ class Rigger:
         if search:
             cands = self._candidates(sample, centre, scale, m, pca, turn_nll, up, forward)
             best = cands.best()
+            if forward is None and front is not None and _backwards(cands.frames[best], front):
+                cands = self._candidates(sample, centre, scale, m, pca, turn_nll, up, front)
+                best = cands.best()
             if not cands.coarse[best]:
                 m, rough = cands.frames[best], cands.heads[best]
         if self.model is not self.search_model:
@@ -412,10 +424,10 @@ class Rigger:
         return points[even_subset(points, self.model.cfg.fine.num_points, seed)]
 
     def _prepare(
-        self, shape: ShapeInput, seed: int, up: np.ndarray | None, forward: np.ndarray | None
-    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+        self, shape: ShapeInput, seed: int, *hints: np.ndarray | None
+    ) -> tuple[torch.Tensor | None, ...]:
         """The shape's points and normals on the device (at most ``MAX_SHAPE_POINTS``, a seeded
-        subset) and the hints as unit tensors."""
+        subset), then the ``hints`` (directions or None) as unit tensors."""
         dev = self.device
         pts = _tensor(shape.points, dev)
         nrm = _tensor(shape.normals, dev)
@@ -424,11 +436,8 @@ class Rigger:
                 :MAX_SHAPE_POINTS
             ]
             pts, nrm = pts[keep.to(dev)], None if nrm is None else nrm[keep.to(dev)]
-        up_t, fw_t = (
-            None if v is None else torch.nn.functional.normalize(_tensor(v, dev), dim=0)
-            for v in (up, forward)
-        )
-        return pts, nrm, up_t, fw_t
+        units = (None if v is None else torch.nn.functional.normalize(_tensor(v, dev), dim=0) for v in hints)
+        return pts, nrm, *units
 
     def _coarse(
         self, points: torch.Tensor, seed: int, even: torch.Tensor | None = None
@@ -656,12 +665,15 @@ class Rigger:
         mirror: bool = True,
         forward: np.ndarray | None = None,
         samples: int = FINE_SAMPLES,
+        front: np.ndarray | None = None,
     ) -> Prediction:
         """Rig one shape; deterministic for a given ``seed``. ``search``, ``up`` (3,),
-        ``forward`` (3,): see :meth:`frame`; ``mirror``, ``samples``: see :meth:`bones`."""
+        ``forward`` (3,), ``front`` (3,): see :meth:`frame`; ``mirror``, ``samples``: see
+        :meth:`bones`."""
         dev = self.device
-        pts, nrm, up_t, fw_t = self._prepare(shape, seed, up, forward)
-        centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t, self._even(shape, pts, seed))
+        pts, nrm, up_t, fw_t, front_t = self._prepare(shape, seed, up, forward, front)
+        even = self._even(shape, pts, seed)
+        centre, scale, m, rough = self.frame(pts, seed, search, up_t, fw_t, even=even, front=front_t)
 
         anchors = torch.cat([rough, 0.5 * (rough + rough[torch.as_tensor(PARENTS).clamp_min(0)])])
         pts_w = to_frame(pts, centre, scale, m)
@@ -752,7 +764,7 @@ def rig(
     rest: bool = True,
     check_humanoid: bool = True,
     up: str | Sequence[float] | None = "auto",
-    forward: str | Sequence[float] | None = None,
+    forward: str | Sequence[float] | None = "auto",
 ) -> tuple[Rig, Gaussians | Mesh | None]:
     """Rig a humanoid splat set or mesh: ``rig, rest = splatrig.rig("character.ply")``.
 
@@ -778,6 +790,11 @@ def rig(
             or three numbers, across ``up``; needs an up, given or the format's own):
             the frame is then the hinted one (the hips refinement still turns it to the
             pose). Give it when a rig comes out facing backwards (left and right swapped).
+            ``"auto"`` (default): searched, except that where the input's format declares
+            a front (glTF +Z, VRM 0.x -Z: :attr:`Mesh.front <splatrig.mesh.Mesh.front>`)
+            and the up is known, a facing found more than
+            :data:`~splatrig.conventions.FRONT_TIE_DEG` degrees from that front (the
+            search's front/back confusion) is turned to it; ``"any"`` or None: searched.
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
@@ -803,7 +820,8 @@ def rig(
     else:
         raise SplatrigError(f"cannot rig a {type(source).__name__}: give splats, a mesh or a file", path)
     rigger = _rigger(None if weights is None else os.fspath(weights), str(device))
-    rigged = rigger.rig_points(shape, seed=seed, up=up_vec, forward=forward_vec).rig
+    front_vec = front_prior(forward, up_vec, getattr(source, "front", None))
+    rigged = rigger.rig_points(shape, seed=seed, up=up_vec, forward=forward_vec, front=front_vec).rig
     rigged.source = path or getattr(source, "path", "") or ""
     if up_vec is not None:  # the user or the format told us: the rig file has a field for it
         rigged.up_axis = axis_name(up_vec)
