@@ -1192,3 +1192,47 @@ def test_weight_context_pools_the_samples_and_duplicates_change_nothing(tiny_mod
     pooled = densify(*rigger.weights(lat, tokens, bones, pts, None))
     torch.testing.assert_close(copies, single, atol=1e-5, rtol=0)
     assert (pooled - single).abs().max() > 1e-4
+
+
+def test_held_out_scores_leave_a_splat_sets_floaters_out():
+    """A floater's label is a random surface splat's weights, no truth: ``evaluate.score``
+    scores weights and rest positions on the character's splats alone, and all of them
+    where the sample marks no floaters."""
+    from types import SimpleNamespace
+
+    from splatrig.model.evaluate import score
+
+    rng = np.random.default_rng(0)
+    n = 10
+    truth = torch.as_tensor(rng.dirichlet(np.ones(NUM_BONES), n))
+    floater = torch.zeros(n, dtype=torch.bool)
+    floater[[3, 7]] = True
+    predicted = truth.clone()
+    predicted[floater] = torch.roll(truth[floater], 5, dims=-1)  # wrong only where no truth is
+    rest = torch.as_tensor(rng.normal(size=(n, 3)))
+    rest_pred = rest + 0.5 * floater[:, None]
+    heads = torch.as_tensor(rng.normal(size=(NUM_BONES, 3)))
+    sample = {
+        "input_scale": torch.ones(1, dtype=torch.float64),
+        "height": torch.full((1,), 2.0, dtype=torch.float64),
+        "heads": heads[None],
+        "tails": heads[None] + 0.1,
+        "weights": truth[None],
+        "rest_points": rest[None],
+        "canonical_from_input": torch.eye(4, dtype=torch.float64)[None],
+        "floater": floater[None],
+    }
+    rig = SimpleNamespace(
+        heads=heads.numpy(),
+        tails=heads.numpy() + 0.1,
+        canonical_from_input=np.eye(4),
+        dense_weights=predicted.numpy,
+    )
+    pred = SimpleNamespace(rig=rig, rest_queries=rest_pred.numpy())
+    got = score(pred, sample)
+    assert got["weight_err"] < 1e-12 and got["pose_to_rest_pct"] < 1e-12 and got["joint_pct"] < 1e-12
+    del sample["floater"]  # a mesh's samples: every point counts
+    got = score(pred, sample)
+    expected = 0.5 * (predicted - truth).abs().sum(-1).mean().item()
+    assert got["weight_err"] == pytest.approx(expected) and got["weight_err"] > 0.01
+    assert got["pose_to_rest_pct"] == pytest.approx(100 * 0.5 * 3**0.5 * 2 / n / 2.0)

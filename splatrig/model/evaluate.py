@@ -36,16 +36,24 @@ METRICS = ("joint_pct", "weight_err", "pose_to_rest_pct", "frame_deg", "seconds"
 
 
 def score(pred, sample: dict[str, torch.Tensor]) -> dict[str, float]:
-    """Metrics of one prediction (:class:`~.infer.Prediction`) against a factory sample (B = 1)."""
+    """Metrics of one prediction (:class:`~.infer.Prediction`) against a factory sample (B = 1).
+
+    A splat set's floaters are rigged but not scored: their labels are a random surface
+    splat's (:func:`~splatrig.factory.splats.splatify`), no truth to score against, and the
+    real characters' splat cases have none (on 16 held-out sets in their true frame they
+    raised the mean weight error from 0.073 to 0.088: model card, session 36)."""
     s = {k: v[0].double().cpu().numpy() for k, v in sample.items() if v.is_floating_point()}
+    character = ~sample["floater"][0].cpu().numpy() if "floater" in sample else slice(None)
     unit = s["input_scale"]
     height = s["height"] * unit
     rig = pred.rig
     joint = 0.5 * (
         np.linalg.norm(rig.heads - s["heads"], axis=-1) + np.linalg.norm(rig.tails - s["tails"], axis=-1)
     )
-    weight = 0.5 * np.abs(rig.dense_weights() - s["weights"]).sum(-1).mean()
-    rest = np.linalg.norm(pred.rest_queries / unit - s["rest_points"], axis=-1).mean() / s["height"]
+    weight = 0.5 * np.abs(rig.dense_weights() - s["weights"])[character].sum(-1).mean()
+    rest = (
+        np.linalg.norm(pred.rest_queries / unit - s["rest_points"], axis=-1)[character].mean() / s["height"]
+    )
     r_pred = rig.canonical_from_input[:3, :3].astype(np.float64)
     r_true = s["canonical_from_input"][:3, :3] * unit
     cos = np.clip((np.trace(r_pred.T @ r_true) - 1) / 2, -1.0, 1.0)
