@@ -110,6 +110,21 @@ def test_rotation_6d_round_trip_and_projection():
     assert angle.max() <= 0.3 + 1e-4 and angle.min() >= 0
 
 
+def test_the_medoid_rotation_ignores_a_turned_minority():
+    """Three frames near one another and two turned 180° about y: the medoid is one of the
+    three, the one nearest the others, wherever the outliers are listed."""
+    gen = torch.Generator().manual_seed(5)
+    base = G.random_rotation(1, gen)[0]
+    near = G.small_rotation(3, 0.1, generator=gen) @ base
+    turn = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))
+    turned = turn @ G.small_rotation(2, 0.1, generator=gen) @ base
+    for frames in (torch.cat([turned, near]), torch.cat([near[:1], turned, near[1:]])):
+        k = G.medoid_rotation(frames)
+        brute = [sum(float(G.rotation_angle(a @ b.T)) for b in frames) for a in frames]
+        assert k == int(np.argmin(brute))
+        assert float(G.rotation_angle(frames[k] @ base.T)) < 0.2  # not a turned one
+
+
 def test_segment_features_match_dense_sampling():
     gen = torch.Generator().manual_seed(3)
     pts = torch.randn(1, 40, 3, generator=gen)

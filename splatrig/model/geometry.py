@@ -162,6 +162,12 @@ def rotation_angle(r: torch.Tensor) -> torch.Tensor:
     return torch.acos(((tr - 1) / 2).clamp(-1.0, 1.0))
 
 
+def medoid_rotation(r: torch.Tensor) -> int:
+    """Index of the medoid of (K, 3, 3) rotations: the one whose summed angle to all the
+    others is least, so a minority of outliers (a frame turned round) cannot move it."""
+    return int(rotation_angle(r[:, None] @ r[None].transpose(-1, -2)).sum(1).argmin())
+
+
 def farthest_point_indices(points: torch.Tensor, m: int) -> torch.Tensor:
     """(B, N, 3) -> (B, m) indices of a farthest-point sample, starting at point 0.
 

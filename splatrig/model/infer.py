@@ -32,6 +32,7 @@ from .geometry import (
     AXIS_TURNS,
     centre_and_scale,
     hand_focus_indices,
+    medoid_rotation,
     nearest_turn,
     orient_normals,
     pca_frame,
@@ -61,6 +62,12 @@ QUERY_CHUNK = 32768
 #: for 5.34 -> 6.01 s per 100k splats on the 2-core CPU and 0.236 -> 0.237 s on an H100
 #: (model card, session 18).
 FINE_SAMPLES = 4
+
+#: Point samples the coarse stage reads (one batch; :meth:`Rigger._coarse`). Its frame is
+#: the medoid of theirs: from one sample it faces the wrong way now and then (3 of 10
+#: samples of godette's VRM file with +Y up, model card, session 36), and that frame, always
+#: among the search's finalists and favoured by its coarse and turn terms, then wins.
+COARSE_SAMPLES = 5
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
 #: This weight, ``CONSISTENCY_WEIGHT`` and ``COARSE_WEIGHT`` calibrate the score to the
@@ -446,20 +453,25 @@ class Rigger:
         (3, 3), the fine stage's (n, 3) point sample (input units) of (S, 3) points, and the
         coarse stage's negative log-likelihood (24,) of each axis turn of the PCA frame (None
         where the search network has no turn classifier); the centre and scale are those of
-        ``even`` where given (see :meth:`frame`)."""
+        ``even`` where given (see :meth:`frame`). The coarse stage reads
+        ``COARSE_SAMPLES`` point samples; the frame, heads, PCA frame and turns are those of
+        the sample whose frame is the medoid of all of theirs."""
         gen = torch.Generator(device="cpu").manual_seed(seed)
         centre, scale = centre_and_scale((points if even is None else even)[None])
-        order = torch.randperm(points.shape[0], generator=gen).to(points.device)
+        orders = [
+            torch.randperm(points.shape[0], generator=gen).to(points.device) for _ in range(COARSE_SAMPLES)
+        ]
         n = self.search_model.cfg.coarse.num_points
-        norm = (points[order[:n]][None] - centre[:, None]) / scale[:, None, None]
+        norm = (torch.stack([points[o[:n]] for o in orders]) - centre[:, None]) / scale[:, None, None]
         pca = pca_frame(norm)
         with self.amp:
             heads_p, rot, turns = self.search_model.coarse(norm @ pca)
-        m = rot[0] @ pca[0].transpose(0, 1)
-        rough = heads_p[0] @ rot[0].transpose(0, 1)
-        turn_nll = None if turns is None else -turns[0].log_softmax(-1)
-        sample = points[order[: self.search_model.cfg.fine.num_points]]
-        return centre[0], scale[0], m, rough, pca[0], sample, turn_nll
+        frames = rot @ pca.transpose(1, 2)
+        k = medoid_rotation(frames)
+        rough = heads_p[k] @ rot[k].transpose(0, 1)
+        turn_nll = None if turns is None else -turns[k].log_softmax(-1)
+        sample = points[orders[0][: self.search_model.cfg.fine.num_points]]
+        return centre[0], scale[0], frames[k], rough, pca[k], sample, turn_nll
 
     def _candidates(
         self,
