@@ -18,13 +18,16 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import SplatrigError
 from .gaussians import Gaussians, load_ply
 from .ply import read_header
+
+if TYPE_CHECKING:
+    from .evaluation.gltf_skin import GltfDocument
 
 #: Vertex properties that only a 3DGS splat PLY has.
 SPLAT_PROPERTIES = ("opacity", "rot_0", "scale_0", "f_dc_0")
@@ -63,12 +66,11 @@ class Mesh:
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
 
 
-def _bind_placed_gltf(gl: Any) -> tuple[Any, str] | None:
-    """For a glTF-family file (its :class:`~splatrig.evaluation.gltf_skin.GltfDocument`) with
-    skinned meshes, the file's JSON rewritten so that each skinned mesh node is a scene root
-    placed by its skin's bind pose, with every buffer inlined (to load with trimesh as
-    ``gltf``); ``None`` when nothing is skinned or the skin cannot be evaluated (then
-    trimesh's plain node placement is used)."""
+def _bind_placed_gltf(gl: GltfDocument) -> tuple[Any, str] | None:
+    """For a glTF-family file ``gl`` with skinned meshes, the file's JSON rewritten so that
+    each skinned mesh node is a scene root placed by its skin's bind pose, with every buffer
+    inlined (to load with trimesh as ``gltf``); ``None`` when nothing is skinned or the skin
+    cannot be evaluated (then trimesh's plain node placement is used)."""
     from .evaluation.gltf_skin import load_skinned
 
     path = gl.path

@@ -68,6 +68,7 @@ FINE_SAMPLES = 4
 #: samples of godette's VRM file with +Y up, model card, session 36), and that frame, always
 #: among the search's finalists and favoured by its coarse and turn terms, then wins.
 COARSE_SAMPLES = 5
+
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
 #: This weight, ``CONSISTENCY_WEIGHT`` and ``COARSE_WEIGHT`` calibrate the score to the
