@@ -76,6 +76,17 @@ def axis_vector(spec: str | Sequence[float], name: str = "up") -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def _word(spec: object) -> str | None:
+    """A hint given as a word (``"auto"``, ``"any"``), normalised; None for anything else."""
+    return spec.strip().lower() if isinstance(spec, str) else None
+
+
+def _along(v: np.ndarray, up: np.ndarray) -> bool:
+    """Whether the unit direction ``v`` lies within :data:`MIN_FORWARD_TO_UP` degrees of ``up``
+    (either way), too near it to be a facing across it."""
+    return abs(float(v @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP))
+
+
 def up_hint(spec: str | Sequence[float] | None, path: str | os.PathLike | None = None) -> np.ndarray | None:
     """The up direction a rig may assume: (3,) unit vector, or None (search every orientation).
 
@@ -83,7 +94,7 @@ def up_hint(spec: str | Sequence[float] | None, path: str | os.PathLike | None =
     None where the format has none), ``"any"`` or None (no hint), else an axis or three
     numbers (:func:`axis_vector`; ValueError for anything else).
     """
-    word = spec.strip().lower() if isinstance(spec, str) else None
+    word = _word(spec)
     if spec is None or word == "any":
         return None
     if word == "auto":
@@ -105,12 +116,12 @@ def forward_hint(spec: str | Sequence[float] | None, up: np.ndarray | None) -> n
     on posed characters), for a facing within :data:`MIN_FORWARD_TO_UP` degrees of the up,
     and for anything that is not a direction.
     """
-    if spec is None or (isinstance(spec, str) and spec.strip().lower() in ("auto", "any")):
+    if spec is None or _word(spec) in ("auto", "any"):
         return None
     v = axis_vector(spec, "forward")
     if up is None:
         raise ValueError("a forward direction needs the up direction too (--up, or a glTF/GLB/VRM file)")
-    if abs(float(v @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP)):
+    if _along(v, up):
         raise ValueError(f"the forward direction {spec!r} lies along the up direction; give one across it")
     return v
 
@@ -125,10 +136,10 @@ def front_prior(
     use and a ``front`` (the input's declared facing, e.g. :attr:`splatrig.mesh.Mesh.front`)
     across it: a front along the up (a glTF file given ``--up +z``) says nothing.
     """
-    if not (isinstance(spec, str) and spec.strip().lower() == "auto") or up is None or front is None:
+    if _word(spec) != "auto" or up is None or front is None:
         return None
     f = np.asarray(front, dtype=np.float64)
-    if abs(float(f @ up)) > np.cos(np.radians(MIN_FORWARD_TO_UP)):
+    if _along(f, up):
         return None
     f = f - (f @ up) * up  # the facing is searched across the up only
     return f / np.linalg.norm(f)
