@@ -431,8 +431,12 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
     for hints in ({}, {"up": up}, {"up": up, "forward": forward}):
         centre, scale, m, heads = rigger.frame(pts, **{k: torch.tensor(v).float() for k, v in hints.items()})
         cands = rigger.candidates(shape, **hints)
-        # The 24 axis turns, 12 yaws or the hinted frame, and the coarse frame where it keeps to the hints.
-        assert len(cands.frames) == {0: 24, 1: 12, 2: 1}[len(hints)] + int(cands.coarse.any())
+        # The 24 axis turns, 12 yaws or the hinted frame, and the coarse frame where it keeps
+        # to the hints; then, without a forward hint, the refined finalists (below).
+        searched = {0: 24, 1: 12, 2: 1}[len(hints)] + int(cands.coarse.any())
+        refined = len(cands.frames) - searched
+        assert refined == 0 if "forward" in hints else 0 < refined <= infer.MIRROR_TOP
+        assert cands.top[len(cands.top) - refined :].tolist() == list(range(searched, len(cands.frames)))
         best = cands.best()
         torch.testing.assert_close(cands.frames[best], m)
         if not cands.coarse[best]:  # the coarse frame keeps the coarse stage's rough heads
@@ -441,11 +445,12 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         # The MIRROR_TOP best fits, best first, the last of them replaced by the coarse frame
         # where it is a candidate and not among them; with no tie-breakers the best fit wins
         # (one pass here: the tiny network's sample is smaller than SEARCH_POINTS).
-        best_fits = cands.fit.argsort()[: len(cands.top)]
+        finalists = cands.top[: len(cands.top) - refined]
+        best_fits = cands.fit[:searched].argsort()[: len(finalists)]
         if cands.coarse.any() and not (best_fits == 0).any():
-            assert int(cands.top[-1]) == 0
+            assert int(finalists[-1]) == 0
             best_fits = best_fits[:-1]
-        assert cands.top[: len(best_fits)].tolist() == best_fits.tolist()
+        assert finalists[: len(best_fits)].tolist() == best_fits.tolist()
         torch.testing.assert_close(cands.top_fit, cands.fit[cands.top])
         assert int(cands.top[cands.score(0.0, 0.0, 0.0).argmin()]) == int(cands.fit.argmin())
         # The coarse term is each top frame's rotation angle to the coarse frame, over pi:
@@ -467,6 +472,9 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
 
 
 def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_model, capsules, monkeypatch):
+    # The finalists' refined frames come from each pass's own skeleton, so they differ
+    # between the two searches compared here; they have a test of their own (below).
+    monkeypatch.setattr(infer, "REFINE_FINALISTS", False)
     rigger = Rigger(model=tiny_model)
     pts = capsules["points"][0].numpy()
     shape = ShapeInput(pts, None, pts, None)
@@ -504,6 +512,31 @@ def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_
     hinted = rigger.candidates(shape, up=np.array([0.0, 1.0, 0.0]))
     assert passes == [(256, None)]
     torch.testing.assert_close(hinted.top_fit, hinted.fit[hinted.top])
+
+
+def test_frame_search_refines_each_finalist_by_its_hips_rotation(tiny_model, capsules, monkeypatch):
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][1].numpy()
+    shape = ShapeInput(pts, None, pts, None)
+    points = rigger._prepare(shape, 0)[0]
+    centre, scale, _, _, _, sample, _ = rigger._coarse(points, 0)
+    norm = (sample - centre) / scale
+    index = rigger.search_model.fine.encoder.latent_index(norm[None])
+    for hints in ({}, {"up": np.array([0.3, 1.0, -0.2])}):
+        cands = rigger.candidates(shape, **hints)
+        finalists = cands.top[: infer.MIRROR_TOP]
+        # Each finalist turned by the pose-to-rest rotation the fine stage predicts for the hips
+        # in it (the tiny network reads all its points in the first pass too).
+        x = norm[None] @ cands.frames[finalists].transpose(1, 2)
+        turned = rigger._skeletons(x, index)[1].rotations[:, 0] @ cands.frames[finalists]
+        keep = infer.admissible(turned, None if not hints else torch.tensor(hints["up"]).float(), None)
+        assert keep.any()
+        torch.testing.assert_close(cands.frames[len(cands.frames) - int(keep.sum()) :], turned[keep])
+        assert not cands.coarse[cands.top[infer.MIRROR_TOP :]].any()
+    # Switched off, the search is the one over the searched frames alone.
+    monkeypatch.setattr(infer, "REFINE_FINALISTS", False)
+    plain = rigger.candidates(shape)
+    assert len(plain.top) == infer.MIRROR_TOP and len(plain.frames) == 25
 
 
 def test_upright_frames_keep_the_up_axis_and_step_the_yaw():

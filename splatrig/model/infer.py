@@ -69,6 +69,17 @@ FINE_SAMPLES = 4
 #: among the search's finalists and favoured by its coarse and turn terms, then wins.
 COARSE_SAMPLES = 5
 
+#: Whether the frame search also scores each finalist turned by its own hips' predicted
+#: pose-to-rest rotation (the frame's residual error, which :meth:`Rigger.rig_points`
+#: corrects once in the picked frame): the 24 axis turns and 12 yaws are 90 and 30 degrees
+#: apart, so a character in a random pose may lie well off every one of them. With `gpu-26`
+#: it took 96 held-out splat sets with no hint from 2.300 to 2.162 % joint error (3 turned
+#: to 2), 48 with the true up from 1.368 to 1.313 % and 32 meshes from 1.177 to 1.160 %;
+#: the real characters' bone error with +Y went 3.92 -> 3.93 % (bind meshes) and
+#: 14.93 -> 16.17 % (posed meshes: one lumberjack frame, 5.6 -> 11.4 %), with no hint
+#: 24.63 -> 24.24 % (posed meshes) (model card, session 37).
+REFINE_FINALISTS = True
+
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
 #: This weight, ``CONSISTENCY_WEIGHT`` and ``COARSE_WEIGHT`` calibrate the score to the
@@ -202,9 +213,12 @@ class FrameCandidates:
     each frame (normalised units; the ``top`` ones from the pass on all points); ``fit``
     (K,): mean distance from a point to its nearest predicted bone segment (inf where the
     critic vetoes), from the first pass (``PRESELECT_ABOVE``); ``top`` (T,): the
-    T = MIRROR_TOP best fits, the last of them replaced by the coarse frame where that is a
-    candidate and not among them; ``top_fit`` (T,): their fit on all the points and latents
-    (``fit[top]`` where there was one pass; inf where the critic vetoes); ``disagree``,
+    ``MIRROR_TOP`` best fits, the last of them replaced by the coarse frame where that is a
+    candidate and not among them, then (``REFINE_FINALISTS``) each of those finalists turned
+    by its hips' predicted pose-to-rest rotation, appended to ``frames`` (without a forward
+    hint; with an up hint, those that keep to it); ``top_fit`` (T,): their fit on all the
+    points and latents (``fit[top]`` where there was one pass; inf where the critic vetoes,
+    for a refined frame its finalist's veto; ``fit`` of a refined frame is this); ``disagree``,
     ``inconsistent``, ``to_coarse`` (T,): their mirror disagreement, pose inconsistency
     (radians) and angle to the coarse stage's frame (radians / pi), which need not be a
     candidate (an up hint can rule it out); zero with a forward hint; ``turn`` (T,): the
@@ -366,7 +380,9 @@ class Rigger:
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
         the ``MIRROR_TOP`` best, their angle to the coarse frame (``COARSE_WEIGHT``) and the
         coarse stage's turn classifier (``TURN_WEIGHT``); the coarse frame is always among
-        those scored in full, whatever its fit.
+        those scored in full, whatever its fit. Without a forward hint those best fits
+        compete with themselves refined, each turned by its hips' predicted pose-to-rest
+        rotation (``REFINE_FINALISTS``).
         Among many candidates a first pass on fewer points and latents finds those best fits,
         which are then scored on all of them (``PRESELECT_ABOVE``).
         Every candidate comes from the shape itself, so the result turns with the input
@@ -517,14 +533,34 @@ class Rigger:
         top = fit.argsort()[:MIRROR_TOP]
         if kept[0] == 0 and not (top == 0).any():  # the coarse frame is always scored in full
             top = torch.cat([top[: MIRROR_TOP - 1], top.new_zeros(1)])
+        finalists = top
+        refined, parents = frames[:0], finalists[:0]
+        if REFINE_FINALISTS and forward is None:
+            refined = bones.rotations[finalists, 0] @ frames[finalists]
+            keep = admissible(refined, up, None)
+            refined, parents = refined[keep], finalists[keep]
+        new = torch.arange(len(frames), len(frames) + len(refined), device=top.device)
+        top = torch.cat([finalists, new])
+        frames = torch.cat([frames, refined])
+        is_coarse = torch.cat([kept == 0, torch.zeros_like(new, dtype=torch.bool)])
         heads = bones.posed_heads
-        if preselect:  # the best fits again, on all the points and latents
+        heads = torch.cat([heads, heads.new_zeros((len(new), *heads.shape[1:]))])
+        # After a first pass on fewer points the finalists and refined frames run on all of
+        # them; where one pass was on all of them already, only the refined frames need one.
+        if preselect:
             x, index = norm[None] @ frames[top].transpose(1, 2), encoder.latent_index(norm[None])
             _, bones, top_fit = self._skeletons(x, index)
-            top_fit = torch.where(fit[top].isinf(), fit[top], top_fit)  # the critic's vetoes stand
-            heads = heads.index_copy(0, top, bones.posed_heads)
         else:
-            x, bones, top_fit = x[top], bones[top], fit[top]
+            x, bones, top_fit = x[finalists], bones[finalists], fit[finalists]
+            if len(new):
+                x_new = norm[None] @ refined.transpose(1, 2)
+                _, bones_new, fit_new = self._skeletons(x_new, index)
+                x, bones = torch.cat([x, x_new]), BoneOutputs.cat([bones, bones_new])
+                top_fit = torch.cat([top_fit, fit_new])
+        # The critic's vetoes stand, and a refined frame keeps its finalist's.
+        top_fit = torch.where(fit[torch.cat([finalists, parents])].isinf(), torch.inf, top_fit)
+        fit = torch.cat([fit, top_fit[len(finalists) :]])
+        heads = heads.index_copy(0, top, bones.posed_heads)
         # Mirror check of the best fits: in the right frame the network's skeleton of the
         # input mirrored left-right (x -> -x) is the mirror image of its skeleton, bones
         # swapped side for side; upside down or lying, where the mirror plane is wrong, the
@@ -549,7 +585,7 @@ class Rigger:
             centre=centre,
             scale=scale,
             frames=frames,
-            coarse=kept == 0,
+            coarse=is_coarse,
             heads=heads,
             fit=fit,
             top=top,

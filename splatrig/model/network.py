@@ -414,20 +414,18 @@ class BoneOutputs:
         )
 
     @staticmethod
+    def cat(predictions: Sequence[BoneOutputs]) -> BoneOutputs:
+        """The predictions in one batch, one after the other."""
+        names = [f.name for f in fields(BoneOutputs)]
+        return BoneOutputs(*(torch.cat([getattr(p, name) for p in predictions]) for name in names))
+
+    @staticmethod
     def mean(predictions: Sequence[BoneOutputs]) -> BoneOutputs:
         """The mean of predictions of the same bones, over the list and each one's batch
         (B -> 1; rotations: the nearest rotation to the mean matrix)."""
-
-        def avg(name: str) -> torch.Tensor:
-            return torch.cat([getattr(p, name) for p in predictions]).mean(0, keepdim=True)
-
-        return BoneOutputs(
-            avg("posed_heads"),
-            avg("posed_tails"),
-            avg("rest_heads"),
-            avg("rest_tails"),
-            project_rotation(avg("rotations")),
-        )
+        every = BoneOutputs.cat(predictions)
+        avg = {f.name: getattr(every, f.name).mean(0, keepdim=True) for f in fields(BoneOutputs)}
+        return BoneOutputs(**{**avg, "rotations": project_rotation(avg["rotations"])})
 
 
 class RigModel(nn.Module):
