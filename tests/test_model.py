@@ -435,7 +435,7 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         # to the hints; then, without a forward hint, the refined finalists (below).
         searched = {0: 24, 1: 12, 2: 1}[len(hints)] + int(cands.coarse.any())
         refined = len(cands.frames) - searched
-        assert refined == 0 if "forward" in hints else 0 < refined <= infer.MIRROR_TOP
+        assert refined == (0 if hints else infer.MIRROR_TOP)
         assert cands.top[len(cands.top) - refined :].tolist() == list(range(searched, len(cands.frames)))
         best = cands.best()
         torch.testing.assert_close(cands.frames[best], m)
@@ -522,17 +522,17 @@ def test_frame_search_refines_each_finalist_by_its_hips_rotation(tiny_model, cap
     centre, scale, _, _, _, sample, _ = rigger._coarse(points, 0)
     norm = (sample - centre) / scale
     index = rigger.search_model.fine.encoder.latent_index(norm[None])
-    for hints in ({}, {"up": np.array([0.3, 1.0, -0.2])}):
-        cands = rigger.candidates(shape, **hints)
-        finalists = cands.top[: infer.MIRROR_TOP]
-        # Each finalist turned by the pose-to-rest rotation the fine stage predicts for the hips
-        # in it (the tiny network reads all its points in the first pass too).
-        x = norm[None] @ cands.frames[finalists].transpose(1, 2)
-        turned = rigger._skeletons(x, index)[1].rotations[:, 0] @ cands.frames[finalists]
-        keep = infer.admissible(turned, None if not hints else torch.tensor(hints["up"]).float(), None)
-        assert keep.any()
-        torch.testing.assert_close(cands.frames[len(cands.frames) - int(keep.sum()) :], turned[keep])
-        assert not cands.coarse[cands.top[infer.MIRROR_TOP :]].any()
+    cands = rigger.candidates(shape)
+    finalists = cands.top[: infer.MIRROR_TOP]
+    # Each finalist turned by the pose-to-rest rotation the fine stage predicts for the hips
+    # in it (the tiny network reads all its points in the first pass too), after the 25.
+    x = norm[None] @ cands.frames[finalists].transpose(1, 2)
+    turned = rigger._skeletons(x, index)[1].rotations[:, 0] @ cands.frames[finalists]
+    torch.testing.assert_close(cands.frames[25:], turned)
+    assert cands.top[infer.MIRROR_TOP :].tolist() == list(range(25, 25 + infer.MIRROR_TOP))
+    assert not cands.coarse[25:].any()
+    # With an up hint there is none: the yaws lie closer together (model card, session 37).
+    assert len(rigger.candidates(shape, up=np.array([0.3, 1.0, -0.2])).frames) <= 13
     # Switched off, the search is the one over the searched frames alone.
     monkeypatch.setattr(infer, "REFINE_FINALISTS", False)
     plain = rigger.candidates(shape)

@@ -69,15 +69,16 @@ FINE_SAMPLES = 4
 #: among the search's finalists and favoured by its coarse and turn terms, then wins.
 COARSE_SAMPLES = 5
 
-#: Whether the frame search also scores each finalist turned by its own hips' predicted
-#: pose-to-rest rotation (the frame's residual error, which :meth:`Rigger.rig_points`
-#: corrects once in the picked frame): the 24 axis turns and 12 yaws are 90 and 30 degrees
-#: apart, so a character in a random pose may lie well off every one of them. With `gpu-26`
-#: it took 96 held-out splat sets with no hint from 2.300 to 2.162 % joint error (3 turned
-#: to 2), 48 with the true up from 1.368 to 1.313 % and 32 meshes from 1.177 to 1.160 %;
-#: the real characters' bone error with +Y went 3.92 -> 3.93 % (bind meshes) and
-#: 14.93 -> 16.17 % (posed meshes: one lumberjack frame, 5.6 -> 11.4 %), with no hint
-#: 24.63 -> 24.24 % (posed meshes) (model card, session 37).
+#: Whether the frame search with no hint also scores each finalist turned by its own hips'
+#: predicted pose-to-rest rotation (the frame's residual error, which
+#: :meth:`Rigger.rig_points` corrects once in the picked frame): the 24 axis turns lie 90
+#: degrees apart, so a character in a random pose may lie well off every one of them. With
+#: `gpu-26` it took 96 held-out splat sets from 2.300 to 2.162 % joint error (3 turned to
+#: 2) and 32 meshes from 1.177 to 1.160 %; the real characters' bone error went 24.63 ->
+#: 24.24 % (posed meshes), the rest within 0.15. With an up hint (12 yaws, 30 degrees
+#: apart) it gained on 48 held-out splat sets (1.368 -> 1.313 %) but turned two of the 32
+#: real cases with +Y away from a right facing (the lumberjack's walk 6 -> 106 degrees), so
+#: it is left out there (model card, session 37).
 REFINE_FINALISTS = True
 
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
@@ -214,9 +215,9 @@ class FrameCandidates:
     (K,): mean distance from a point to its nearest predicted bone segment (inf where the
     critic vetoes), from the first pass (``PRESELECT_ABOVE``); ``top`` (T,): the
     ``MIRROR_TOP`` best fits, the last of them replaced by the coarse frame where that is a
-    candidate and not among them, then (``REFINE_FINALISTS``) each of those finalists turned
-    by its hips' predicted pose-to-rest rotation, appended to ``frames`` (without a forward
-    hint; with an up hint, those that keep to it); ``top_fit`` (T,): their fit on all the
+    candidate and not among them, then, with no hint (``REFINE_FINALISTS``), each of those
+    finalists turned by its hips' predicted pose-to-rest rotation, appended to ``frames``;
+    ``top_fit`` (T,): their fit on all the
     points and latents (``fit[top]`` where there was one pass; inf where the critic vetoes,
     for a refined frame its finalist's veto; ``fit`` of a refined frame is this); ``disagree``,
     ``inconsistent``, ``to_coarse`` (T,): their mirror disagreement, pose inconsistency
@@ -380,9 +381,9 @@ class Rigger:
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
         the ``MIRROR_TOP`` best, their angle to the coarse frame (``COARSE_WEIGHT``) and the
         coarse stage's turn classifier (``TURN_WEIGHT``); the coarse frame is always among
-        those scored in full, whatever its fit. Without a forward hint those best fits
-        compete with themselves refined, each turned by its hips' predicted pose-to-rest
-        rotation (``REFINE_FINALISTS``).
+        those scored in full, whatever its fit. With no hint those best fits compete with
+        themselves refined, each turned by its hips' predicted pose-to-rest rotation
+        (``REFINE_FINALISTS``).
         Among many candidates a first pass on fewer points and latents finds those best fits,
         which are then scored on all of them (``PRESELECT_ABOVE``).
         Every candidate comes from the shape itself, so the result turns with the input
@@ -535,10 +536,8 @@ class Rigger:
             top = torch.cat([top[: MIRROR_TOP - 1], top.new_zeros(1)])
         finalists = top
         refined, parents = frames[:0], finalists[:0]
-        if REFINE_FINALISTS and forward is None:
-            refined = bones.rotations[finalists, 0] @ frames[finalists]
-            keep = admissible(refined, up, None)
-            refined, parents = refined[keep], finalists[keep]
+        if REFINE_FINALISTS and up is None:
+            refined, parents = bones.rotations[finalists, 0] @ frames[finalists], finalists
         new = torch.arange(len(frames), len(frames) + len(refined), device=top.device)
         top = torch.cat([finalists, new])
         frames = torch.cat([frames, refined])
