@@ -432,7 +432,7 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         centre, scale, m, heads = rigger.frame(pts, **{k: torch.tensor(v).float() for k, v in hints.items()})
         cands = rigger.candidates(shape, **hints)
         # The 24 axis turns, 12 yaws or the hinted frame, and the coarse frame where it keeps
-        # to the hints; then, without a forward hint, the refined finalists (below).
+        # to the hints; then, with no hint, the refined finalists (below).
         searched = {0: 24, 1: 12, 2: 1}[len(hints)] + int(cands.coarse.any())
         refined = len(cands.frames) - searched
         assert refined == (0 if hints else infer.MIRROR_TOP)

@@ -217,9 +217,9 @@ class FrameCandidates:
     ``MIRROR_TOP`` best fits, the last of them replaced by the coarse frame where that is a
     candidate and not among them, then, with no hint (``REFINE_FINALISTS``), each of those
     finalists turned by its hips' predicted pose-to-rest rotation, appended to ``frames``;
-    ``top_fit`` (T,): their fit on all the
-    points and latents (``fit[top]`` where there was one pass; inf where the critic vetoes,
-    for a refined frame its finalist's veto; ``fit`` of a refined frame is this); ``disagree``,
+    ``top_fit`` (T,): their fit on all the points and latents (``fit[top]`` where there was
+    one pass; inf where the critic vetoes, for a refined frame its finalist's veto; ``fit``
+    of a refined frame is this); ``disagree``,
     ``inconsistent``, ``to_coarse`` (T,): their mirror disagreement, pose inconsistency
     (radians) and angle to the coarse stage's frame (radians / pi), which need not be a
     candidate (an up hint can rule it out); zero with a forward hint; ``turn`` (T,): the
