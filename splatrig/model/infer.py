@@ -536,7 +536,7 @@ class Rigger:
             top = torch.cat([top[: MIRROR_TOP - 1], top.new_zeros(1)])
         finalists = top
         refined, parents = frames[:0], finalists[:0]
-        if REFINE_FINALISTS and up is None:
+        if REFINE_FINALISTS and up is None:  # 25 candidates: a first pass, then all the points
             refined, parents = bones.rotations[finalists, 0] @ frames[finalists], finalists
         new = torch.arange(len(frames), len(frames) + len(refined), device=top.device)
         top = torch.cat([finalists, new])
@@ -544,18 +544,11 @@ class Rigger:
         is_coarse = torch.cat([kept == 0, torch.zeros_like(new, dtype=torch.bool)])
         heads = bones.posed_heads
         heads = torch.cat([heads, heads.new_zeros((len(new), *heads.shape[1:]))])
-        # After a first pass on fewer points the finalists and refined frames run on all of
-        # them; where one pass was on all of them already, only the refined frames need one.
-        if preselect:
+        if preselect:  # the finalists again, and the refined frames, on all the points and latents
             x, index = norm[None] @ frames[top].transpose(1, 2), encoder.latent_index(norm[None])
             _, bones, top_fit = self._skeletons(x, index)
         else:
-            x, bones, top_fit = x[finalists], bones[finalists], fit[finalists]
-            if len(new):
-                x_new = norm[None] @ refined.transpose(1, 2)
-                _, bones_new, fit_new = self._skeletons(x_new, index)
-                x, bones = torch.cat([x, x_new]), BoneOutputs.cat([bones, bones_new])
-                top_fit = torch.cat([top_fit, fit_new])
+            x, bones, top_fit = x[top], bones[top], fit[top]
         # The critic's vetoes stand, and a refined frame keeps its finalist's.
         top_fit = torch.where(fit[torch.cat([finalists, parents])].isinf(), torch.inf, top_fit)
         fit = torch.cat([fit, top_fit[len(finalists) :]])
