@@ -92,6 +92,20 @@ def test_farthest_point_sample_is_the_same_for_the_points_moved_rigidly():
         assert d[:, idx[0, :k]].amin(1).argmax() == idx[0, k]
 
 
+@pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="needs a CUDA GPU (the sample replays as a CUDA graph there)"
+)
+def test_farthest_point_sample_on_a_gpu_replays_the_loop_exactly():
+    graphs = G._GraphedLoops(capacity=1)  # each shape evicts the other's capture
+    for _ in range(2):
+        for shape, m in (((2, 600, 3), 64), ((1, 900, 3), 32)):
+            pts = torch.randn(*shape, device="cuda")  # new points through an existing capture
+            assert torch.equal(graphs.run(pts, m), G.farthest_point_loop(pts, m))
+            assert len(graphs.graphs) == 1
+    pts = torch.randn(2, 600, 3, device="cuda")
+    assert torch.equal(G.farthest_point_indices(pts, 64), G.farthest_point_loop(pts, 64))
+
+
 def test_pca_frame_turns_with_the_points():
     pts = torch.randn(3, 500, 3) * torch.tensor([3.0, 2.0, 1.0]) + torch.randn(3, 500, 3).pow(2)
     pts = pts - pts.mean(1, keepdim=True)

@@ -171,8 +171,18 @@ def medoid_rotation(r: torch.Tensor) -> int:
 def farthest_point_indices(points: torch.Tensor, m: int) -> torch.Tensor:
     """(B, N, 3) -> (B, m) indices of a farthest-point sample, starting at point 0.
 
-    Deterministic and invariant to a rigid motion or uniform scaling of the points.
+    Deterministic and invariant to a rigid motion or uniform scaling of the points. On a
+    GPU the loop of :func:`farthest_point_loop` replays as one captured CUDA graph
+    (:class:`_GraphedLoops`): its m steps are a handful of tiny kernels each, so launching
+    them one by one from Python, not the arithmetic, was what it cost.
     """
+    if points.is_cuda and not torch.cuda.is_current_stream_capturing():
+        return _FPS_GRAPHS.run(points, m)
+    return farthest_point_loop(points, m)
+
+
+def farthest_point_loop(points: torch.Tensor, m: int) -> torch.Tensor:
+    """The reference farthest-point sample of :func:`farthest_point_indices`, step by step."""
     b, n, _ = points.shape
     idx = torch.zeros(b, m, dtype=torch.long, device=points.device)
     dist = torch.full((b, n), float("inf"), device=points.device, dtype=points.dtype)
@@ -184,6 +194,43 @@ def farthest_point_indices(points: torch.Tensor, m: int) -> torch.Tensor:
         last = dist.argmax(-1)
         idx[:, k] = last
     return idx
+
+
+class _GraphedLoops:
+    """:func:`farthest_point_loop` captured once per (shape, dtype, device, m) as a CUDA
+    graph, then replayed on a copy of each new input (the same kernels, so the same
+    indices). The ``capacity`` most recent captures are kept (a capture is a few
+    arrays of B × N numbers; inputs of other sizes each capture their own)."""
+
+    def __init__(self, capacity: int = 16) -> None:
+        self.capacity = capacity
+        self.graphs: dict[tuple, tuple[torch.cuda.CUDAGraph, torch.Tensor, torch.Tensor]] = {}
+
+    @torch.no_grad()
+    def run(self, points: torch.Tensor, m: int) -> torch.Tensor:
+        key = (tuple(points.shape), points.dtype, points.device, m)
+        entry = self.graphs.pop(key, None)
+        if entry is None:
+            static = points.clone()
+            side = torch.cuda.Stream(points.device)
+            side.wait_stream(torch.cuda.current_stream(points.device))
+            with torch.cuda.stream(side):  # a first run off the capture warms the kernels up
+                farthest_point_loop(static, m)
+            torch.cuda.current_stream(points.device).wait_stream(side)
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph):
+                out = farthest_point_loop(static, m)
+            entry = (graph, static, out)
+            if len(self.graphs) >= self.capacity:
+                self.graphs.pop(next(iter(self.graphs)))
+        self.graphs[key] = entry  # most recent last
+        graph, static, out = entry
+        static.copy_(points)
+        graph.replay()
+        return out.clone()
+
+
+_FPS_GRAPHS = _GraphedLoops()
 
 
 def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
