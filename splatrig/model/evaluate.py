@@ -151,7 +151,7 @@ def stage_metrics(
     for i in range(0, n, 8):
         s = generator.sample(min(8, n - i), num_points, seed=seed + i)
         t = make_targets(s, cfg.coarse.num_points, cfg.fine.num_points)
-        with rigger.amp:
+        with rigger.amp():
             rows.append(evaluate_batch(rigger.model, t))
     return {k: float(torch.cat([r[k] for r in rows]).float().mean()) for k in rows[0]}
 

@@ -12,16 +12,18 @@ above the origin).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from ..conventions import FRONT_TIE_DEG, axis_name, forward_hint, front_prior, up_hint
 from ..errors import SplatrigError
@@ -80,6 +82,12 @@ COARSE_SAMPLES = 5
 #: real cases with +Y away from a right facing (the lumberjack's walk 6 -> 106 degrees), so
 #: it is left out there (model card, session 37).
 REFINE_FINALISTS = True
+
+#: Attention kernels on a GPU. cuDNN's, which PyTorch prefers on recent cards, builds a
+#: plan for every new shape of queries and keys, and one rig meets dozens (the bone
+#: decoder's levels, the search's batches): the first rig of a process took 7.6 s against
+#: 2.6 s with these, on an H200, and later rigs no longer (model card, session 38).
+GPU_ATTENTION = [SDPBackend.FLASH_ATTENTION, SDPBackend.EFFICIENT_ATTENTION, SDPBackend.MATH]
 
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
 #: and the weight of its disagreement (normalised units, like the fit) in their score.
@@ -358,7 +366,16 @@ class Rigger:
         self.search_model = (
             self.model if given_alone else load(search_model, search_weights or DEFAULT_SEARCH_WEIGHTS)
         )
-        self.amp = torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.device.type == "cuda")
+
+    @contextlib.contextmanager
+    def amp(self) -> Iterator[None]:
+        """The networks' precision and attention kernels: on a GPU, bf16 autocast and the
+        attention kernels that need no per-shape planning (:data:`GPU_ATTENTION`)."""
+        if self.device.type != "cuda":
+            yield
+            return
+        with torch.autocast("cuda", dtype=torch.bfloat16), sdpa_kernel(GPU_ATTENTION):
+            yield
 
     @torch.no_grad()
     def frame(
@@ -482,7 +499,7 @@ class Rigger:
         n = self.search_model.cfg.coarse.num_points
         norm = (torch.stack([points[o[:n]] for o in orders]) - centre[:, None]) / scale[:, None, None]
         pca = pca_frame(norm)
-        with self.amp:
+        with self.amp():
             heads_p, rot, turns = self.search_model.coarse(norm @ pca)
         frames = rot @ pca.transpose(1, 2)
         k = medoid_rotation(frames)
@@ -524,7 +541,7 @@ class Rigger:
         index = encoder.latent_index(first[None], latents)
         lat, bones, fit = self._skeletons(x, index)
         if self.search_model.critic is not None:
-            with self.amp:
+            with self.amp():
                 critic = self.search_model.critic(lat).float()
             # The critic vetoes only frames it calls wrong *and* scores well below its
             # favourite (lying down, mostly); it is far less sure of front against back,
@@ -558,7 +575,7 @@ class Rigger:
         # swapped side for side; upside down or lying, where the mirror plane is wrong, the
         # two disagree. With the pose inconsistency, a tie-breaker between frames of
         # near-equal fit. A reflection keeps the farthest-point sample exactly.
-        with self.amp:
+        with self.amp():
             out = self.search_model.fine(x * MIRROR_X.to(x), None, latent_index=index.expand(len(top), -1))[2]
         mirrored = BoneOutputs.from_raw(out.float())
         # Told the facing, the user overrules the coarse stage's view of it.
@@ -595,7 +612,7 @@ class Rigger:
         of K frames of the same (K, n, 3) points, with their (1, M) farthest-point sample
         ``index``, and its fit (K,): the mean distance from every 4th point to its nearest
         bone segment."""
-        with self.amp:
+        with self.amp():
             lat, _, out = (model or self.search_model).fine(x, None, latent_index=index.expand(len(x), -1))
         bones = BoneOutputs.from_raw(out.float())
         fit = segment_features(x[:, ::4], bones.posed_heads, bones.posed_tails)[..., 3].amin(-1).mean(-1)
@@ -633,7 +650,7 @@ class Rigger:
             s = MIRROR_X.to(x)
             x, index = torch.cat([x, x * s]), torch.cat([index, index])
             nx = None if nx is None else torch.cat([nx, nx * s])
-        with self.amp:
+        with self.amp():
             return self.model.fine(x, nx, levels=levels, latent_index=index)
 
     @torch.no_grad()
@@ -681,13 +698,13 @@ class Rigger:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Top-4 post-processed weights of (Q, 3) working-frame queries, ``chunk`` at a time."""
         dec = self.model.fine.weights
-        with self.amp:
+        with self.amp():
             ctx = dec.context(lat, tokens)
         idx, val = [], []
         for lo in range(0, queries.shape[0], chunk):
             q = queries[lo : lo + chunk][None]
             nq = None if normals is None else normals[lo : lo + chunk][None]
-            with self.amp:
+            with self.amp():
                 logits = dec(q, nq, bones.posed_heads, bones.posed_tails, ctx)
             i, v = postprocess(logits[0].float().softmax(-1))
             idx.append(i)
