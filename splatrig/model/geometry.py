@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 
 import torch
 import torch.nn.functional as F
@@ -197,37 +198,41 @@ def farthest_point_loop(points: torch.Tensor, m: int) -> torch.Tensor:
 
 
 class _GraphedLoops:
-    """:func:`farthest_point_loop` captured once per (shape, dtype, device, m) as a CUDA
-    graph, then replayed on a copy of each new input (the same kernels, so the same
-    indices). The ``capacity`` most recent captures are kept (a capture is a few
-    arrays of B × N numbers; inputs of other sizes each capture their own)."""
+    """:func:`farthest_point_loop` captured once per (shape, dtype, device, stream, m) as a
+    CUDA graph, then replayed on a copy of each new input (the same kernels, so the same
+    indices). The ``capacity`` most recent captures are kept (a capture is a few arrays of
+    B × N numbers; inputs of other sizes each capture their own). A capture belongs to the
+    stream that replays it, and a lock keeps threads from filling its input at once."""
 
     def __init__(self, capacity: int = 16) -> None:
         self.capacity = capacity
         self.graphs: dict[tuple, tuple[torch.cuda.CUDAGraph, torch.Tensor, torch.Tensor]] = {}
+        self.lock = threading.Lock()
 
     @torch.no_grad()
     def run(self, points: torch.Tensor, m: int) -> torch.Tensor:
-        key = (tuple(points.shape), points.dtype, points.device, m)
-        entry = self.graphs.pop(key, None)
-        if entry is None:
-            static = points.clone()
-            side = torch.cuda.Stream(points.device)
-            side.wait_stream(torch.cuda.current_stream(points.device))
-            with torch.cuda.stream(side):  # a first run off the capture warms the kernels up
-                farthest_point_loop(static, m)
-            torch.cuda.current_stream(points.device).wait_stream(side)
-            graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(graph):
-                out = farthest_point_loop(static, m)
-            entry = (graph, static, out)
-            if len(self.graphs) >= self.capacity:
-                self.graphs.pop(next(iter(self.graphs)))
-        self.graphs[key] = entry  # most recent last
-        graph, static, out = entry
-        static.copy_(points)
-        graph.replay()
-        return out.clone()
+        stream = torch.cuda.current_stream(points.device)
+        key = (tuple(points.shape), points.dtype, points.device, stream.cuda_stream, m)
+        with self.lock:
+            entry = self.graphs.pop(key, None)
+            if entry is None:
+                static = points.clone()
+                side = torch.cuda.Stream(points.device)
+                side.wait_stream(stream)
+                with torch.cuda.stream(side):  # a first run off the capture warms the kernels up
+                    farthest_point_loop(static, m)
+                stream.wait_stream(side)
+                graph = torch.cuda.CUDAGraph()
+                with torch.cuda.graph(graph, capture_error_mode="thread_local"):
+                    out = farthest_point_loop(static, m)
+                entry = (graph, static, out)
+                if len(self.graphs) >= self.capacity:
+                    self.graphs.pop(next(iter(self.graphs)))
+            self.graphs[key] = entry  # most recent last
+            graph, static, out = entry
+            static.copy_(points)
+            graph.replay()
+            return out.clone()
 
 
 _FPS_GRAPHS = _GraphedLoops()
