@@ -369,7 +369,9 @@ def test_frame_search_follows_the_critic(capsules):
             self.logits = logits
 
         def forward(self, latents: torch.Tensor) -> torch.Tensor:
-            return self.logits
+            # Each of the 25 frames turned by its hips' rotation (REFINE_CANDIDATES) gets its
+            # frame's logit.
+            return self.logits.repeat(len(latents) // len(self.logits))
 
     def frame_when(favoured: list[int]) -> torch.Tensor:
         logits = torch.full((25,), -10.0)  # the coarse frame, then the 24 axis turns
@@ -446,8 +448,9 @@ def test_frame_candidates_are_what_the_frame_search_picks_from(tiny_model, capsu
         centre, scale, m, heads = rigger.frame(pts, **{k: torch.tensor(v).float() for k, v in hints.items()})
         cands = rigger.candidates(shape, **hints)
         # The 24 axis turns, 12 yaws or the hinted frame, and the coarse frame where it keeps
-        # to the hints; then, with no hint, the refined finalists (below).
-        searched = {0: 24, 1: 12, 2: 1}[len(hints)] + int(cands.coarse.any())
+        # to the hints; with no hint each of those turned once more (REFINE_CANDIDATES), then
+        # the refined finalists (below).
+        searched = ({0: 24, 1: 12, 2: 1}[len(hints)] + int(cands.coarse.any())) * (1 if hints else 2)
         refined = len(cands.frames) - searched
         assert refined == (0 if hints else infer.MIRROR_TOP)
         assert cands.top[len(cands.top) - refined :].tolist() == list(range(searched, len(cands.frames)))
@@ -489,6 +492,7 @@ def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_
     # The finalists' refined frames come from each pass's own skeleton, so they differ
     # between the two searches compared here; they have a test of their own (below).
     monkeypatch.setattr(infer, "REFINE_FINALISTS", False)
+    monkeypatch.setattr(infer, "REFINE_CANDIDATES", False)
     rigger = Rigger(model=tiny_model)
     pts = capsules["points"][0].numpy()
     shape = ShapeInput(pts, None, pts, None)
@@ -529,6 +533,7 @@ def test_a_first_pass_on_fewer_points_preselects_what_the_full_pass_scores(tiny_
 
 
 def test_frame_search_refines_each_finalist_by_its_hips_rotation(tiny_model, capsules, monkeypatch):
+    monkeypatch.setattr(infer, "REFINE_CANDIDATES", False)  # the first pass's own: next test
     rigger = Rigger(model=tiny_model)
     pts = capsules["points"][1].numpy()
     shape = ShapeInput(pts, None, pts, None)
@@ -551,6 +556,40 @@ def test_frame_search_refines_each_finalist_by_its_hips_rotation(tiny_model, cap
     monkeypatch.setattr(infer, "REFINE_FINALISTS", False)
     plain = rigger.candidates(shape)
     assert len(plain.top) == infer.MIRROR_TOP and len(plain.frames) == 25
+
+
+def test_frame_search_first_pass_also_scores_each_candidate_turned_by_its_hips_rotation(
+    tiny_model, capsules, monkeypatch
+):
+    monkeypatch.setattr(infer, "SEARCH_POINTS", 64)  # a first pass on fewer points than the full one
+    monkeypatch.setattr(infer, "SEARCH_LATENTS", 8)
+    rigger = Rigger(model=tiny_model)
+    pts = capsules["points"][0].numpy()
+    shape = ShapeInput(pts, None, pts, None)
+    points = rigger._prepare(shape, 0)[0]
+    centre, scale, _, _, _, sample, _ = rigger._coarse(points, 0)
+    first = ((sample - centre) / scale)[:64]
+    index = rigger.search_model.fine.encoder.latent_index(first[None], 8)
+    cands = rigger.candidates(shape)
+    # After the 25 searched frames, each turned by the hips' pose-to-rest rotation the fine
+    # stage predicts in it on the first pass's points, and judged there, as the 25 are.
+    searched = cands.frames[:25]
+    turned = rigger._skeletons(first[None] @ searched.transpose(1, 2), index)[1].rotations[:, 0] @ searched
+    torch.testing.assert_close(cands.frames[25:50], turned)
+    fit = rigger._skeletons(first[None] @ turned.transpose(1, 2), index)[2]
+    torch.testing.assert_close(cands.fit[25:50], fit)
+    assert not cands.coarse[25:].any()
+    # The finalists are the best first-pass fits of all 50 (the coarse frame always among them).
+    finalists = cands.top[: infer.MIRROR_TOP]
+    ranked = finalists[finalists != 0]
+    others = torch.ones(50, dtype=torch.bool)
+    others[finalists] = False
+    assert cands.fit[ranked].max() <= cands.fit[:50][others].min()
+    assert len(cands.frames) == 50 + infer.MIRROR_TOP
+    # None with an up hint; switched off, the search is the one over the searched frames.
+    assert len(rigger.candidates(shape, up=np.array([0.3, 1.0, -0.2])).frames) <= 13
+    monkeypatch.setattr(infer, "REFINE_CANDIDATES", False)
+    assert len(rigger.candidates(shape).frames) == 25 + infer.MIRROR_TOP
 
 
 def test_upright_frames_keep_the_up_axis_and_step_the_yaw():

@@ -82,6 +82,14 @@ COARSE_SAMPLES = 5
 #: real cases with +Y away from a right facing (the lumberjack's walk 6 -> 106 degrees), so
 #: it is left out there (model card, session 37).
 REFINE_FINALISTS = True
+#: Whether, with no hint, the frame search's first pass also scores each of its 25
+#: candidates turned by its own hips' predicted rotation (on the same points), so that the
+#: finalists are the best fits of 50 frames. With `gpu-26` it took 96 held-out splat sets
+#: with no hint from 2.162 to 1.800 % joint error (2 turned to 1: set 77 40.1 -> 5.9 %) and
+#: 32 meshes from 1.160 to 1.166 %; the real characters' no-hint bone errors moved by at
+#: most 0.05 (no case turned either way), for about 0.5 s more on the 2-core CPU at 100k
+#: splats (4.93 -> 5.44 s; model card, session 38).
+REFINE_CANDIDATES = True
 
 #: Attention kernels on a GPU. cuDNN's, which PyTorch prefers on recent cards, builds a
 #: plan for every new shape of queries and keys, and one rig meets dozens (the bone
@@ -217,7 +225,9 @@ class FrameCandidates:
     scores them; :meth:`score` with the shipped weights is what :meth:`Rigger.frame` picks by.
 
     ``centre`` (3,), ``scale`` (): the input's normalisation (input units); ``frames``
-    (K, 3, 3): normalised input -> candidate working frame; ``coarse`` (K,) bool:
+    (K, 3, 3): normalised input -> candidate working frame (with no hint the searched
+    frames, then each of them turned by its hips' predicted rotation in the first pass,
+    ``REFINE_CANDIDATES``, then the refined finalists, below); ``coarse`` (K,) bool:
     the coarse stage's own frame; ``heads`` (K, 52, 3): the fine stage's posed bone heads in
     each frame (normalised units; the ``top`` ones from the pass on all points); ``fit``
     (K,): mean distance from a point to its nearest predicted bone segment (inf where the
@@ -540,6 +550,13 @@ class Rigger:
         x = first[None] @ frames.transpose(1, 2)  # (K, n, 3)
         index = encoder.latent_index(first[None], latents)
         lat, bones, fit = self._skeletons(x, index)
+        if REFINE_CANDIDATES and up is None:  # each candidate turned too, on the same points
+            turned = bones.rotations[:, 0] @ frames
+            lat_t, bones_t, fit_t = self._skeletons(first[None] @ turned.transpose(1, 2), index)
+            frames, lat, fit = torch.cat([frames, turned]), torch.cat([lat, lat_t]), torch.cat([fit, fit_t])
+            bones = BoneOutputs.cat([bones, bones_t])
+        is_coarse = torch.zeros(len(frames), dtype=torch.bool, device=frames.device)
+        is_coarse[0] = bool(kept[0] == 0)
         if self.search_model.critic is not None:
             with self.amp():
                 critic = self.search_model.critic(lat).float()
@@ -549,7 +566,7 @@ class Rigger:
             vetoed = (critic < 0) & (critic < critic.max() - CRITIC_MARGIN)
             fit = torch.where(vetoed, torch.inf, fit)
         top = fit.argsort()[:MIRROR_TOP]
-        if kept[0] == 0 and not (top == 0).any():  # the coarse frame is always scored in full
+        if is_coarse[0] and not (top == 0).any():  # the coarse frame is always scored in full
             top = torch.cat([top[: MIRROR_TOP - 1], top.new_zeros(1)])
         finalists = top
         refined, parents = frames[:0], finalists[:0]
@@ -558,7 +575,7 @@ class Rigger:
         new = torch.arange(len(frames), len(frames) + len(refined), device=top.device)
         top = torch.cat([finalists, new])
         frames = torch.cat([frames, refined])
-        is_coarse = torch.cat([kept == 0, torch.zeros_like(new, dtype=torch.bool)])
+        is_coarse = torch.cat([is_coarse, torch.zeros_like(new, dtype=torch.bool)])
         heads = bones.posed_heads
         heads = torch.cat([heads, heads.new_zeros((len(new), *heads.shape[1:]))])
         if preselect:  # the finalists again, and the refined frames, on all the points and latents
