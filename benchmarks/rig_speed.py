@@ -4,7 +4,8 @@ A synthetic character from the factory (held-out seed) becomes N Gaussians (cent
 the surface, flat along a random axis, random opacities); :func:`splatrig.rig` rigs it
 with the shipped weights, from the Gaussians in memory to the finished Rig (shape
 points, coarse and fine stages, weights for all N splats, post-processing). The rest-pose
-skinning (Warp) is timed separately where Warp is installed.
+skinning (Warp) is timed separately where Warp is installed. The first rig of the process
+(loading the weights, the GPU's kernel set-up) is printed apart: a one-off command pays it.
 
     python benchmarks/rig_speed.py --device cpu
     python benchmarks/rig_speed.py --device cuda --csv benchmarks/results/rig_speed_cuda.csv
@@ -64,9 +65,15 @@ def main() -> None:
     args = p.parse_args()
     warp = importlib.util.find_spec("warp") is not None
     kw = {"device": args.device, "weights": args.weights, "up": args.up}
-    splatrig.rig(character_splats(5000, args.asset), rest=False, **kw)  # load + warm up
+    first = character_splats(5000, args.asset)
+    sync(args.device)
+    t0 = time.perf_counter()
+    splatrig.rig(first, rest=False, **kw)  # what a one-off command pays: loading, kernel set-up
+    sync(args.device)
+    first_s = time.perf_counter() - t0
     rows = []
     print(f"device={args.device} torch_threads={torch.get_num_threads()} up={args.up}", flush=True)
+    print(f"first rig of the process (5,000 splats, weights loaded): {first_s:.2f} s", flush=True)
     for n in args.sizes:
         g = character_splats(n, args.asset)
         times = []
