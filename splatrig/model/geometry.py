@@ -213,7 +213,8 @@ class _GraphedLoops:
     def run(self, points: torch.Tensor, m: int) -> torch.Tensor:
         stream = torch.cuda.current_stream(points.device)
         key = (tuple(points.shape), points.dtype, points.device, stream.cuda_stream, m)
-        with self.lock:
+        # Captures run on the current device's streams: make it the points' one.
+        with self.lock, torch.cuda.device(points.device):
             entry = self.graphs.pop(key, None)
             if entry is None:
                 static = points.clone()
