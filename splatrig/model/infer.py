@@ -93,8 +93,9 @@ REFINE_CANDIDATES = True
 
 #: Attention kernels on a GPU. cuDNN's, which PyTorch prefers on recent cards, builds a
 #: plan for every new shape of queries and keys, and one rig meets dozens (the bone
-#: decoder's levels, the search's batches): the first rig of a process took 7.6 s against
-#: 2.6 s with these, on an H200, and later rigs no longer (model card, session 38).
+#: decoder's levels, the search's batches): the first rig of a process took 7.6-13.6 s
+#: against 2.6-2.8 s with these, on H200s, and later rigs as long as before (model card,
+#: session 38).
 GPU_ATTENTION = [SDPBackend.FLASH_ATTENTION, SDPBackend.EFFICIENT_ATTENTION, SDPBackend.MATH]
 
 #: The frame search's mirror check: how many of the best-fitting candidates it runs on,
