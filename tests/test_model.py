@@ -28,7 +28,7 @@ from splatrig.model.infer import (
     pose_inconsistency,
 )
 from splatrig.model.inputs import shape_from_gaussians, shape_from_mesh, splat_normals
-from splatrig.model.losses import pose_to_rest_points
+from splatrig.model.losses import fine_loss, pose_to_rest_points
 from splatrig.model.network import (
     POSED_HEAD,
     POSED_TAIL,
@@ -271,6 +271,34 @@ def test_own_skeleton_feeds_the_weight_decoder_the_free_running_bones(capsules):
     assert not torch.allclose(seen["heads"], t.bones[..., POSED_HEAD], atol=1e-2)
     with pytest.raises(ValueError, match="own_skeleton"):
         TrainStep(model, part="weights", own_skeleton=True)
+
+
+def test_the_weight_loss_skips_a_splat_sets_floaters(capsules):
+    """A floater's label is a random surface splat's weights (factory.splats): the targets
+    mark the fine sample's floaters, and the weight term is the mean over the rest."""
+    b, p = capsules["points"].shape[:2]
+    floater = torch.zeros(b, p, dtype=torch.bool)
+    floater[:, ::3] = True
+    # The floaters' labels made recognisable (uniform), to see where the sample took them.
+    weights = torch.where(floater[..., None], 1.0 / NUM_BONES, capsules["weights"].float())
+    marked = {**capsules, "floater": floater, "weights": weights}
+    t = make_targets(marked, 256, 512, generator=torch.Generator().manual_seed(0))
+    uniform = (t.weights - 1.0 / NUM_BONES).abs().amax(-1) < 1e-6
+    assert 0 < uniform.sum() < uniform.numel()
+    assert torch.equal(t.labelled, ~uniform)
+    unmarked = make_targets({**marked, "floater": torch.zeros_like(floater)}, 256, 512)
+    assert unmarked.labelled.all()  # a mesh's samples: every point has its label
+    out = torch.randn(b, NUM_BONES, 18)
+    logits = torch.randn(b, 512, NUM_BONES)
+    loss = fine_loss(out, logits, t)["weights"]
+    log_w = logits.log_softmax(-1)
+    per_point = -(t.weights * log_w).sum(-1) + 0.5 * (log_w.exp() - t.weights).abs().sum(-1)
+    torch.testing.assert_close(loss, per_point[t.labelled].mean())
+    # Any logits on the floaters leave it as it is (not so where every point is labelled).
+    scrambled = torch.where(t.labelled[..., None], logits, 10 * torch.randn_like(logits))
+    torch.testing.assert_close(fine_loss(out, scrambled, t)["weights"], loss)
+    t.labelled = torch.ones_like(t.labelled)
+    assert not torch.isclose(fine_loss(out, scrambled, t)["weights"], fine_loss(out, logits, t)["weights"])
 
 
 def test_critic_batch_labels_match_the_turn_of_each_copy(capsules):

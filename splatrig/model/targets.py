@@ -70,6 +70,7 @@ class Targets:
     weights: torch.Tensor  # (B, N, 52)
     rest_points: torch.Tensor  # (B, N, 3) rest frame
     height: torch.Tensor  # (B,) rest-pose height, normalised units
+    labelled: torch.Tensor  # (B, N) bool: the weights are a true label (not a splat set's floater)
 
     @property
     def coarse_points_w(self) -> torch.Tensor:
@@ -170,6 +171,9 @@ def make_targets(
     rest_all = to_rest(sample["rest_points"])
     height = rest_all[..., 1].amax(-1) - rest_all[..., 1].amin(-1)
     bones = torch.cat([posed_heads, posed_tails, rest_heads, rest_tails, rotation_to_6d(rotations)], dim=-1)
+    # A floater's weights are a random surface splat's (factory.splats): no label to learn.
+    floater = sample.get("floater", torch.zeros(b, p, dtype=torch.bool, device=dev))
+    labelled = ~torch.gather(floater, 1, idx)
     return Targets(
         coarse_points=coarse @ pca,
         coarse_rotation=hips @ pca,
@@ -181,4 +185,5 @@ def make_targets(
         weights=gather_points(sample["weights"].float(), idx),
         rest_points=gather_points(rest_all, idx),
         height=height,
+        labelled=labelled,
     )
