@@ -53,6 +53,15 @@ def sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
+def timed_rig(g: Gaussians, **kw) -> tuple[float, splatrig.Rig]:
+    """Seconds (the device synchronised) of one :func:`splatrig.rig` of ``g``, and its rig."""
+    sync(kw["device"])
+    t0 = time.perf_counter()
+    rig, _ = splatrig.rig(g, rest=False, **kw)
+    sync(kw["device"])
+    return time.perf_counter() - t0, rig
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cpu")
@@ -65,24 +74,17 @@ def main() -> None:
     args = p.parse_args()
     warp = importlib.util.find_spec("warp") is not None
     kw = {"device": args.device, "weights": args.weights, "up": args.up}
-    first = character_splats(5000, args.asset)
-    sync(args.device)
-    t0 = time.perf_counter()
-    splatrig.rig(first, rest=False, **kw)  # what a one-off command pays: loading, kernel set-up
-    sync(args.device)
-    first_s = time.perf_counter() - t0
+    # What a one-off command pays: loading the weights, the kernels' set-up.
+    first_s, _ = timed_rig(character_splats(5000, args.asset), **kw)
     rows = []
     print(f"device={args.device} torch_threads={torch.get_num_threads()} up={args.up}", flush=True)
-    print(f"first rig of the process (5,000 splats, weights loaded): {first_s:.2f} s", flush=True)
+    print(f"first rig of the process (5,000 splats, weights loading included): {first_s:.2f} s", flush=True)
     for n in args.sizes:
         g = character_splats(n, args.asset)
         times = []
         for _ in range(args.repeats if n < 1_000_000 else 1):
-            sync(args.device)
-            t0 = time.perf_counter()
-            rig, _ = splatrig.rig(g, rest=False, **kw)
-            sync(args.device)
-            times.append(time.perf_counter() - t0)
+            seconds, rig = timed_rig(g, **kw)
+            times.append(seconds)
         row = {"device": args.device, "splats": n, "rig_s": round(min(times), 4), "rest_s": ""}
         if warp:
             from splatrig.skinning import skin
