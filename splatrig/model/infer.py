@@ -409,9 +409,9 @@ class Rigger:
         check and the pose inconsistency (:func:`pose_inconsistency`) added to the fit of
         the ``MIRROR_TOP`` best, their angle to the coarse frame (``COARSE_WEIGHT``) and the
         coarse stage's turn classifier (``TURN_WEIGHT``); the coarse frame is always among
-        those scored in full, whatever its fit. With no hint those best fits compete with
-        themselves refined, each turned by its hips' predicted pose-to-rest rotation
-        (``REFINE_FINALISTS``).
+        those scored in full, whatever its fit. With no hint every candidate also competes
+        turned by its hips' predicted pose-to-rest rotation (``REFINE_CANDIDATES``), and the
+        best fits again with themselves so refined (``REFINE_FINALISTS``).
         Among many candidates a first pass on fewer points and latents finds those best fits,
         which are then scored on all of them (``PRESELECT_ABOVE``).
         Every candidate comes from the shape itself, so the result turns with the input
@@ -556,8 +556,7 @@ class Rigger:
             lat_t, bones_t, fit_t = self._skeletons(first[None] @ turned.transpose(1, 2), index)
             frames, lat, fit = torch.cat([frames, turned]), torch.cat([lat, lat_t]), torch.cat([fit, fit_t])
             bones = BoneOutputs.cat([bones, bones_t])
-        is_coarse = torch.zeros(len(frames), dtype=torch.bool, device=frames.device)
-        is_coarse[0] = bool(kept[0] == 0)
+        coarse_kept = bool(kept[0] == 0)  # the coarse frame is candidate 0 where it is one
         if self.search_model.critic is not None:
             with self.amp():
                 critic = self.search_model.critic(lat).float()
@@ -567,7 +566,7 @@ class Rigger:
             vetoed = (critic < 0) & (critic < critic.max() - CRITIC_MARGIN)
             fit = torch.where(vetoed, torch.inf, fit)
         top = fit.argsort()[:MIRROR_TOP]
-        if is_coarse[0] and not (top == 0).any():  # the coarse frame is always scored in full
+        if coarse_kept and not (top == 0).any():  # the coarse frame is always scored in full
             top = torch.cat([top[: MIRROR_TOP - 1], top.new_zeros(1)])
         finalists = top
         refined, parents = frames[:0], finalists[:0]
@@ -576,7 +575,8 @@ class Rigger:
         new = torch.arange(len(frames), len(frames) + len(refined), device=top.device)
         top = torch.cat([finalists, new])
         frames = torch.cat([frames, refined])
-        is_coarse = torch.cat([is_coarse, torch.zeros_like(new, dtype=torch.bool)])
+        is_coarse = torch.zeros(len(frames), dtype=torch.bool, device=frames.device)
+        is_coarse[0] = coarse_kept
         heads = bones.posed_heads
         heads = torch.cat([heads, heads.new_zeros((len(new), *heads.shape[1:]))])
         if preselect:  # the finalists again, and the refined frames, on all the points and latents
