@@ -790,19 +790,24 @@ class Rigger:
         w_idx: torch.Tensor,
         w_val: torch.Tensor,
     ) -> Prediction:
-        """Working-frame predictions -> a rig in the input's frame (float64 maths)."""
+        """Working-frame predictions -> a rig in the input's frame.
+
+        The per-bone transforms are composed in float64 on the CPU; the per-query rest
+        positions (Q of them, a million for a large capture) are blended in float32 where the
+        queries are, which is exact to about 1e-7 of the height."""
+        rot_q = bones.rotations[0].float()  # (52, 3, 3) posed W -> rest
+        ph_q, rh_q = bones.posed_heads[0].float(), bones.rest_heads[0].float()
+        shift_q = rh_q - torch.einsum("bij,bj->bi", rot_q, ph_q)
+        # Rest position of each query (normalised units), blended over its top-4 bones.
+        moved = torch.einsum("nkij,nj->nki", rot_q[w_idx], q_w.float()) + shift_q[w_idx]
+        rest_w = (w_val.float()[..., None] * moved).sum(1)
+        # Feet on y = 0: the floor is the 0.2 % lowest rest height, not the minimum, so
+        # that a capture's floaters below the feet do not lift the whole character.
+        floor = rest_w[:, 1].kthvalue(max(1, int(FLOOR_QUANTILE * len(rest_w)))).values.double().cpu()
         c, s, m = centre.double().cpu(), scale.double().cpu(), m.double().cpu()
         ph, pt = bones.posed_heads[0].double().cpu(), bones.posed_tails[0].double().cpu()
         rh = bones.rest_heads[0].double().cpu()
-        rot = bones.rotations[0].double().cpu()  # (52, 3, 3) posed W -> rest
-        idx, val = w_idx.cpu(), w_val.double().cpu()
-        qw = q_w.double().cpu()
-        # Rest position of each query (normalised units), blended over its top-4 bones.
-        moved = torch.einsum("nkij,nj->nki", rot[idx], qw) + (rh - torch.einsum("bij,bj->bi", rot, ph))[idx]
-        rest_w = (val[..., None] * moved).sum(1)
-        # Feet on y = 0: the floor is the 0.2 % lowest rest height, not the minimum, so
-        # that a capture's floaters below the feet do not lift the whole character.
-        floor = rest_w[:, 1].kthvalue(max(1, int(FLOOR_QUANTILE * len(rest_w)))).values
+        rot = bones.rotations[0].double().cpu()
         offset = -s * torch.stack([rh[0, 0], floor, rh[0, 2]])
         canonical = torch.eye(4, dtype=torch.float64)
         canonical[:3, :3] = m
@@ -819,11 +824,12 @@ class Rigger:
             heads=to_input(ph).float().numpy(),
             tails=to_input(pt).float().numpy(),
             pose_to_rest=p2r.float().numpy(),
-            weight_indices=idx.to(torch.int32).numpy(),
-            weight_values=val.float().numpy(),
+            weight_indices=w_idx.to(torch.int32).cpu().numpy(),
+            weight_values=w_val.float().cpu().numpy(),
             canonical_from_input=canonical.float().numpy(),
         )
-        return Prediction(rig=rig, rest_queries=(s * rest_w + offset).float().numpy())
+        rest_queries = rest_w * s.float().to(rest_w.device) + offset.float().to(rest_w.device)
+        return Prediction(rig=rig, rest_queries=rest_queries.cpu().numpy())
 
 
 @functools.lru_cache(maxsize=4)
