@@ -436,7 +436,7 @@ def main(argv: list[str] | None = None) -> None:
         check_replicas(model)
         # Tear down together and without DDP's reducer, which holds the group: a rank whose
         # peer had already gone sometimes aborted at exit in gloo ("terminate called
-        # without an active exception", about one CPU run in five).
+        # without an active exception", 4 of about 65 CPU runs).
         del step_fn
         dist.barrier()
         dist.destroy_process_group()
