@@ -66,7 +66,7 @@ def test_gpu_fitting_matches_reference_on_random_bodies(gen):
     for slot_name in ("clothes", "hair", "shoes"):
         slot = gen.slots[slot_name]
         item = torch.tensor([1, slot["valid"].shape[0] - 1])
-        fitted = gen._fit_slot(slot, item, body)
+        fitted = gen._fit_slot(slot, item, body, torch.ones(2))  # as modelled
         for i in range(2):
             name = slot["names"][int(item[i]) - 1]
             path = next(PROXIES.glob(f"{slot_name}/*/{name}.mhclo"), None) or next(
@@ -272,6 +272,40 @@ def test_low_poly_characters_are_faceted_and_keep_exact_labels(gen):
     posed = faceted["points"][0].double().numpy() @ cfi[:3, :3].T + cfi[:3, 3]
     w, dq = faceted["weights"][0].double().numpy(), faceted["pose_to_rest_dq"][0].double().numpy()
     np.testing.assert_allclose(_reference_dqs(w, dq, posed), faceted["rest_points"][0].numpy(), atol=2e-5)
+
+
+def test_bulky_garments_stand_off_the_body_and_keep_exact_labels(gen):
+    """Scaling a garment's offsets from the body moves its surface away from the skin (and
+    nothing else of the character), and the labels still hold exactly."""
+    from splatrig.factory.generator import PART_INDEX
+
+    kw = {"seed": 5, "pose_share": {"random": 1.0}, "slot_share": {"clothes": 1.0, "shoes": 1.0},
+          "low_poly_share": 0.0}  # fmt: skip
+    plain = gen.sample(1, 8192, **kw)
+    bulky = gen.sample(1, 8192, bulky_share=1.0, bulk_range=(3.0, 3.0), **kw)
+    assert torch.equal(plain["items"], bulky["items"])
+
+    def stand_off(s: dict) -> float:
+        """Mean distance (m) of the garments' rest points to the nearest bone segment (the
+        skin under a garment is hidden, so the skeleton is what they are measured from)."""
+        part = s["part"][0]
+        worn = (part == PART_INDEX["clothes"]) | (part == PART_INDEX["shoes"])
+        p, a, b = s["rest_points"][0][worn, None], s["rest_heads"][0], s["rest_tails"][0]
+        t = (((p - a) * (b - a)).sum(-1) / ((b - a) ** 2).sum(-1).clamp_min(1e-12)).clamp(0, 1)
+        return float((p - a - t[..., None] * (b - a)).norm(dim=-1).amin(1).mean())
+
+    assert stand_off(bulky) > 1.2 * stand_off(plain)
+    # The same body and skeleton, lifted by the thicker soles of its shoes.
+    shift = bulky["rest_heads"] - plain["rest_heads"]
+    assert shift[..., [0, 2]].abs().max() < 1e-6
+    assert (shift[..., 1] - shift[..., :1, 1]).abs().max() < 1e-6 and float(shift[0, 0, 1]) > 0.02
+    cfi = bulky["canonical_from_input"][0].double().numpy()
+    posed = bulky["points"][0].double().numpy() @ cfi[:3, :3].T + cfi[:3, 3]
+    w, dq = bulky["weights"][0].double().numpy(), bulky["pose_to_rest_dq"][0].double().numpy()
+    np.testing.assert_allclose(_reference_dqs(w, dq, posed), bulky["rest_points"][0].numpy(), atol=2e-5)
+    # Off by default, and drawn apart from the rest: the default batch is unchanged by it.
+    again = gen.sample(1, 8192, bulky_share=0.0, bulk_range=(3.0, 3.0), **kw)
+    assert torch.equal(again["points"], plain["points"])
 
 
 def test_cluster_vertices_averages_cells_and_skips_invalid():

@@ -74,6 +74,9 @@ class Variety:
             snapped to their grid cell's centroid (vertex clustering), with a cell size
             drawn log-uniformly from ``low_poly_cell`` (metres), so the surface comes
             out in large flat facets.
+        bulky_share / bulk_range: probability (per worn item) of a bulky garment, whose
+            offsets from the body surface are multiplied by a factor drawn uniformly from
+            ``bulk_range``: cartoon boots with thick soles, padded coats, big hair.
     """
 
     slot_share: dict[str, float] = field(
@@ -98,6 +101,8 @@ class Variety:
     hand_share: float = 0.0
     low_poly_share: float = 0.1
     low_poly_cell: tuple[float, float] = (0.015, 0.06)
+    bulky_share: float = 0.0
+    bulk_range: tuple[float, float] = (1.5, 4.0)
 
 
 def cluster_vertices(verts: torch.Tensor, valid: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
@@ -252,9 +257,10 @@ class TorchGenerator:
         return r, scale, offset
 
     def _fit_slot(
-        self, slot: dict[str, torch.Tensor], item: torch.Tensor, body: torch.Tensor
+        self, slot: dict[str, torch.Tensor], item: torch.Tensor, body: torch.Tensor, bulk: torch.Tensor
     ) -> torch.Tensor:
-        """(B, P, 3) fitted vertices of each sample's item of one slot (A-pose rest)."""
+        """(B, P, 3) fitted vertices of each sample's item of one slot (A-pose rest); ``bulk``
+        (B,) scales each item's offsets from the body (1: as modelled)."""
         bsz = body.shape[0]
         ar = torch.arange(bsz, device=self.device)
         ref = slot["scale_ref"][item]  # (B, 3, 2)
@@ -265,7 +271,25 @@ class TorchGenerator:
         bind = slot["bind_index"][item]  # (B, P, 3)
         corners = body[ar[:, None, None], bind]  # (B, P, 3, 3)
         fitted = (slot["bind_weight"][item][..., None] * corners).sum(2)
-        return fitted + slot["offset"][item] * scale[:, None]
+        return fitted + slot["offset"][item] * (scale * bulk[:, None])[:, None]
+
+    def _stream(self, seed: int | None, k: int) -> torch.Generator:
+        """Random stream ``k`` of a batch: a variety added after the first draws its own, so
+        that adding it left every other draw of a seed unchanged."""
+        g = torch.Generator(device=self.device)
+        if seed is None:
+            g.seed()
+        else:
+            g.manual_seed(int(seed) + (k << 48))
+        return g
+
+    def _bulk(self, b: int, seed: int | None, v: Variety) -> torch.Tensor:
+        """(B, len(SLOTS)) offset factors of the worn items (:attr:`Variety.bulky_share`)."""
+        g = self._stream(seed, 2)
+        lo, hi = v.bulk_range
+        bulky = torch.rand(b, len(SLOTS), generator=g, device=self.device) < v.bulky_share
+        factor = lo + (hi - lo) * torch.rand(b, len(SLOTS), generator=g, device=self.device)
+        return torch.where(bulky, factor, torch.ones_like(factor))
 
     # ----------------------------------------------------------------- the sample
     @torch.no_grad()
@@ -326,6 +350,7 @@ class TorchGenerator:
         hidden = torch.zeros(b, self.skin_faces.shape[0], dtype=torch.bool, device=dev)
         items = []
         base = self.n_vertices
+        bulk = self._bulk(b, seed, v)
         for slot_name in SLOTS:
             slot = self.slots[slot_name]
             n_items = slot["valid"].shape[0] - 1
@@ -333,7 +358,7 @@ class TorchGenerator:
             pick = torch.randint(1, max(n_items, 1) + 1, (b,), generator=g, device=dev)
             item = torch.where(wear & (n_items > 0), pick, torch.zeros_like(pick))
             items.append(item)
-            parts_v.append(self._fit_slot(slot, item, body))
+            parts_v.append(self._fit_slot(slot, item, body, bulk[:, SLOTS.index(slot_name)]))
             widx.append(slot["widx"][item])
             wval.append(slot["wval"][item])
             valid.append(slot["valid"][item])
@@ -374,12 +399,7 @@ class TorchGenerator:
 
         # Low-poly characters: decimated by vertex clustering (weights stay per vertex),
         # before grounding, so that a low-poly rest stands on y = 0 too.
-        # (A stream of its own, so that adding this variety left every other draw unchanged.)
-        g_low = torch.Generator(device=dev)
-        if seed is None:
-            g_low.seed()
-        else:
-            g_low.manual_seed(int(seed) + (1 << 48))
+        g_low = self._stream(seed, 1)
         low = torch.rand(b, generator=g_low, device=dev) < v.low_poly_share
         if low.any():
             lo, hi = (math.log(c) for c in v.low_poly_cell)
