@@ -283,7 +283,7 @@ def test_bulky_garments_stand_off_the_body_and_keep_exact_labels(gen):
           "low_poly_share": 0.0}  # fmt: skip
     plain = gen.sample(1, 8192, **kw)
     bulky = gen.sample(1, 8192, bulky_share=1.0, bulk_range=(3.0, 3.0), **kw)
-    assert torch.equal(plain["items"], bulky["items"])
+    assert torch.equal(plain["items"], bulky["items"])  # its draws leave the others' alone
 
     def stand_off(s: dict) -> float:
         """Mean distance (m) of the garments' rest points to the nearest bone segment (the
@@ -303,7 +303,7 @@ def test_bulky_garments_stand_off_the_body_and_keep_exact_labels(gen):
     posed = bulky["points"][0].double().numpy() @ cfi[:3, :3].T + cfi[:3, 3]
     w, dq = bulky["weights"][0].double().numpy(), bulky["pose_to_rest_dq"][0].double().numpy()
     np.testing.assert_allclose(_reference_dqs(w, dq, posed), bulky["rest_points"][0].numpy(), atol=2e-5)
-    # Off by default, and drawn apart from the rest: the default batch is unchanged by it.
+    # At share 0 the range does nothing: the batch is the plain one.
     again = gen.sample(1, 8192, bulky_share=0.0, bulk_range=(3.0, 3.0), **kw)
     assert torch.equal(again["points"], plain["points"])
 
