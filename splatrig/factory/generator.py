@@ -351,14 +351,14 @@ class TorchGenerator:
         items = []
         base = self.n_vertices
         bulk = self._bulk(b, seed, v)
-        for slot_name in SLOTS:
+        for k, slot_name in enumerate(SLOTS):
             slot = self.slots[slot_name]
             n_items = slot["valid"].shape[0] - 1
             wear = torch.rand(b, generator=g, device=dev) < v.slot_share.get(slot_name, 0.0)
             pick = torch.randint(1, max(n_items, 1) + 1, (b,), generator=g, device=dev)
             item = torch.where(wear & (n_items > 0), pick, torch.zeros_like(pick))
             items.append(item)
-            parts_v.append(self._fit_slot(slot, item, body, bulk[:, SLOTS.index(slot_name)]))
+            parts_v.append(self._fit_slot(slot, item, body, bulk[:, k]))
             widx.append(slot["widx"][item])
             wval.append(slot["wval"][item])
             valid.append(slot["valid"][item])

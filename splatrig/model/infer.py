@@ -795,26 +795,26 @@ class Rigger:
         The per-bone transforms are composed in float64 on the CPU; the per-query rest
         positions (Q of them, a million for a large capture) are blended in float32 where the
         queries are, which is exact to about 1e-7 of the height."""
-        rot_q = bones.rotations[0].float()  # (52, 3, 3) posed W -> rest
-        ph_q, rh_q = bones.posed_heads[0].float(), bones.rest_heads[0].float()
-        shift_q = rh_q - torch.einsum("bij,bj->bi", rot_q, ph_q)
+        c, s, m = centre.double().cpu(), scale.double().cpu(), m.double().cpu()
+        ph, pt = bones.posed_heads[0].double().cpu(), bones.posed_tails[0].double().cpu()
+        rh = bones.rest_heads[0].double().cpu()
+        rot = bones.rotations[0].double().cpu()  # (52, 3, 3) posed W -> rest
+        shift = rh - torch.einsum("bij,bj->bi", rot, ph)  # (52, 3) each bone's rigid move
         # Rest position of each query (normalised units), blended over its top-4 bones.
-        moved = torch.einsum("nkij,nj->nki", rot_q[w_idx], q_w.float()) + shift_q[w_idx]
+        dev = q_w.device
+        moved = torch.einsum("nkij,nj->nki", rot.float().to(dev)[w_idx], q_w.float())
+        moved = moved + shift.float().to(dev)[w_idx]
         rest_w = (w_val.float()[..., None] * moved).sum(1)
         # Feet on y = 0: the floor is the 0.2 % lowest rest height, not the minimum, so
         # that a capture's floaters below the feet do not lift the whole character.
         floor = rest_w[:, 1].kthvalue(max(1, int(FLOOR_QUANTILE * len(rest_w)))).values.double().cpu()
-        c, s, m = centre.double().cpu(), scale.double().cpu(), m.double().cpu()
-        ph, pt = bones.posed_heads[0].double().cpu(), bones.posed_tails[0].double().cpu()
-        rh = bones.rest_heads[0].double().cpu()
-        rot = bones.rotations[0].double().cpu()
         offset = -s * torch.stack([rh[0, 0], floor, rh[0, 2]])
         canonical = torch.eye(4, dtype=torch.float64)
         canonical[:3, :3] = m
         canonical[:3, 3] = offset - m @ c
         p2r = torch.zeros(52, 4, 4, dtype=torch.float64)
         p2r[:, :3, :3] = rot @ m
-        p2r[:, :3, 3] = -(rot @ m @ c) - s * torch.einsum("bij,bj->bi", rot, ph) + s * rh + offset
+        p2r[:, :3, 3] = -(rot @ m @ c) + s * shift + offset
         p2r[:, 3, 3] = 1.0
 
         def to_input(x: torch.Tensor) -> torch.Tensor:
@@ -828,7 +828,7 @@ class Rigger:
             weight_values=w_val.float().cpu().numpy(),
             canonical_from_input=canonical.float().numpy(),
         )
-        rest_queries = rest_w * s.float().to(rest_w.device) + offset.float().to(rest_w.device)
+        rest_queries = rest_w * s.float().to(dev) + offset.float().to(dev)
         return Prediction(rig=rig, rest_queries=rest_queries.cpu().numpy())
 
 
