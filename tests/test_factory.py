@@ -277,6 +277,7 @@ def test_low_poly_characters_are_faceted_and_keep_exact_labels(gen):
 def test_bulky_garments_stand_off_the_body_and_keep_exact_labels(gen):
     """Scaling a garment's offsets from the body moves its surface away from the skin (and
     nothing else of the character), and the labels still hold exactly."""
+    from splatrig.evaluation.metrics import point_segment_distance
     from splatrig.factory.generator import PART_INDEX
 
     kw = {"seed": 5, "pose_share": {"random": 1.0}, "slot_share": {"clothes": 1.0, "shoes": 1.0},
@@ -290,9 +291,9 @@ def test_bulky_garments_stand_off_the_body_and_keep_exact_labels(gen):
         skin under a garment is hidden, so the skeleton is what they are measured from)."""
         part = s["part"][0]
         worn = (part == PART_INDEX["clothes"]) | (part == PART_INDEX["shoes"])
-        p, a, b = s["rest_points"][0][worn, None], s["rest_heads"][0], s["rest_tails"][0]
-        t = (((p - a) * (b - a)).sum(-1) / ((b - a) ** 2).sum(-1).clamp_min(1e-12)).clamp(0, 1)
-        return float((p - a - t[..., None] * (b - a)).norm(dim=-1).amin(1).mean())
+        bones = torch.stack([s["rest_heads"][0], s["rest_tails"][0]], 1).double().numpy()
+        points = s["rest_points"][0][worn].double().numpy()
+        return float(point_segment_distance(points, bones).min(1).mean())
 
     assert stand_off(bulky) > 1.2 * stand_off(plain)
     # The same body and skeleton, lifted by the thicker soles of its shoes.
