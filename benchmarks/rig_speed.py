@@ -6,6 +6,8 @@ with the shipped weights, from the Gaussians in memory to the finished Rig (shap
 points, coarse and fine stages, weights for all N splats, post-processing). The rest-pose
 skinning (Warp) is timed separately where Warp is installed. The first rig of the process
 (loading the weights, the GPU's kernel set-up) is printed apart: a one-off command pays it.
+The C allocator keeps freed memory, as the ``splatrig`` command has it
+(:func:`splatrig.allocator.keep_freed_memory`); ``--default-malloc`` times glibc's defaults.
 
     python benchmarks/rig_speed.py --device cpu
     python benchmarks/rig_speed.py --device cuda --csv benchmarks/results/rig_speed_cuda.csv
@@ -24,6 +26,7 @@ import numpy as np
 import torch
 
 import splatrig
+from splatrig.allocator import keep_freed_memory
 from splatrig.factory.export import DEFAULT_ASSET
 from splatrig.factory.generator import TorchGenerator
 from splatrig.gaussians import Gaussians
@@ -71,13 +74,18 @@ def main() -> None:
     p.add_argument("--csv", default=None)
     p.add_argument("--weights", default=None, help="network weights (default: shipped)")
     p.add_argument("--up", default=None, help="up hint, e.g. +y (times the hinted search)")
+    p.add_argument("--default-malloc", action="store_true", help="leave the C allocator's defaults")
     args = p.parse_args()
+    kept = False if args.default_malloc else keep_freed_memory()
     warp = importlib.util.find_spec("warp") is not None
     kw = {"device": args.device, "weights": args.weights, "up": args.up}
     # What a one-off command pays: loading the weights, the kernels' set-up.
     first_s, _ = timed_rig(character_splats(5000, args.asset), **kw)
     rows = []
-    print(f"device={args.device} torch_threads={torch.get_num_threads()} up={args.up}", flush=True)
+    print(
+        f"device={args.device} torch_threads={torch.get_num_threads()} up={args.up} freed_memory_kept={kept}",
+        flush=True,
+    )
     print(f"first rig of the process (5,000 splats, weights loading included): {first_s:.2f} s", flush=True)
     for n in args.sizes:
         g = character_splats(n, args.asset)

@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 
+from .allocator import keep_freed_memory
 from .errors import SplatrigError
 
 #: Sub-command name -> module under splatrig.commands, in the order --help lists them.
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    keep_freed_memory()  # this process is ours: reuse freed tensors' memory (allocator.py)
     try:
         return int(args._module.run(args) or 0)
     except SplatrigError as e:
