@@ -43,4 +43,5 @@ def keep_freed_memory() -> bool:
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     settings = {_M_MMAP_THRESHOLD: MMAP_THRESHOLD, _M_TRIM_THRESHOLD: TRIM_THRESHOLD, _M_TOP_PAD: TOP_PAD}
+    # A list, not a generator: every setting is tried even where an earlier one is refused.
     return all([mallopt(param, value) == 1 for param, value in settings.items()])
