@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import math
 import os
 import subprocess
@@ -251,9 +250,9 @@ def test_own_skeleton_feeds_the_weight_decoder_the_free_running_bones(capsules):
     seen = {}
     decode, context = model.fine.weights.forward, model.fine.weights.context
 
-    def spy(points, normals, heads, tails, rotations, ctx):
+    def spy(points, normals, heads, tails, ctx):
         seen["heads"], seen["tails"] = heads, tails
-        return decode(points, normals, heads, tails, rotations, ctx)
+        return decode(points, normals, heads, tails, ctx)
 
     def spy_context(latents, bone_tokens):
         seen["tokens"] = bone_tokens
@@ -344,59 +343,6 @@ def test_nearest_turn_is_the_axis_turn_at_the_smallest_angle():
     rot = G.random_rotation(64, generator=gen)
     angles = G.rotation_angle(G.AXIS_TURNS[None].transpose(-1, -2) @ rot[:, None])  # (64, 24)
     assert (G.nearest_turn(rot) == angles.argmin(-1)).all()
-
-
-def test_rest_offsets_match_a_loop_and_read_the_same_in_every_pose():
-    gen = torch.Generator().manual_seed(5)
-    pts, heads = torch.randn(2, 30, 3, generator=gen), torch.randn(2, 4, 3, generator=gen)
-    rot = G.project_rotation(torch.randn(2, 4, 3, 3, generator=gen))
-    feat = G.rest_offsets(pts, heads, rot)
-    loop = torch.stack(
-        [
-            torch.stack(
-                [torch.stack([rot[b, j] @ (pts[b, n] - heads[b, j]) for j in range(4)]) for n in range(30)]
-            )
-            for b in range(2)
-        ]
-    )
-    torch.testing.assert_close(feat, loop)
-    # Bone 1 turned about its head by T, carrying the points with it: its pose-to-rest
-    # rotation becomes R T^-1, and the points' offsets from it are unchanged.
-    turn = G.project_rotation(torch.randn(3, 3, generator=gen))
-    moved = (pts - heads[:, 1:2]) @ turn.T + heads[:, 1:2]
-    turned = rot.clone()
-    turned[:, 1] = rot[:, 1] @ turn.T
-    torch.testing.assert_close(
-        G.rest_offsets(moved, heads, turned)[:, :, 1], feat[:, :, 1], atol=1e-5, rtol=0
-    )
-    assert not torch.allclose(G.rest_offsets(moved, heads, turned)[:, :, 0], feat[:, :, 0], atol=1e-2)
-
-
-def test_train_step_adds_rest_offsets_that_start_silent_and_learn(capsules, tmp_path):
-    torch.manual_seed(0)
-    model = RigModel(TINY)
-    t = make_targets(capsules, 256, 256, TRAIN_AUGMENT)
-    with torch.no_grad():
-        lat, tokens, out = model.fine(t.points, t.normals)
-        bones = BoneOutputs.from_raw(out)
-        ctx = model.fine.weights.context(lat, tokens)
-        args = (t.points, t.normals, bones.posed_heads, bones.posed_tails, bones.rotations, ctx)
-        before = model.fine.weights(*args)
-    step = TrainStep(model, part="weights", rest_offsets=True)
-    assert model.cfg.weight_rest_offsets and model.fine.weights.rest is not None
-    with torch.no_grad():  # the grown decoder computes what it did before
-        torch.testing.assert_close(model.fine.weights(*args), before)
-    step(t)["weights"].backward()
-    assert model.fine.weights.rest.weight.grad.abs().sum() > 0
-    # A file written now builds the input again; an older file (no such key) builds without it.
-    save_weights(model, tmp_path / "w.safetensors")
-    loaded, _ = load_weights(tmp_path / "w.safetensors")
-    assert loaded.fine.weights.rest is not None
-    older = json.loads(TINY.to_json())
-    del older["weight_rest_offsets"]
-    assert not NetConfig.from_json(json.dumps(older)).weight_rest_offsets
-    with pytest.raises(ValueError, match="rest_offsets"):
-        TrainStep(RigModel(TINY), part="coarse", rest_offsets=True)
 
 
 def test_train_step_adds_and_trains_the_coarse_turn_classifier(capsules):

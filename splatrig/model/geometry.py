@@ -301,22 +301,6 @@ def segment_features(points: torch.Tensor, heads: torch.Tensor, tails: torch.Ten
     return torch.cat([offset, dist, u[..., None]], dim=-1)
 
 
-def rest_offsets(points: torch.Tensor, heads: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
-    """Each point's offset from each bone's head, carried into the rest pose by that bone.
-
-    ``R_b (x - head_b)``: where the point would lie, relative to the bone's rest head, if
-    the bone carried it rigidly to the T-pose. It does not change when the bone turns with
-    the points it carries, so a point's relation to a bone reads the same in every pose.
-
-    Args:
-        points: (B, N, 3); heads: (B, J, 3) posed heads; rotations: (B, J, 3, 3) pose-to-rest.
-
-    Returns:
-        (B, N, J, 3).
-    """
-    return torch.einsum("bjkl,bnjl->bnjk", rotations, points[:, :, None] - heads[:, None])
-
-
 def transform_points(m: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     """Apply (..., 4, 4) matrices to (..., N, 3) points."""
     return p @ m[..., :3, :3].transpose(-1, -2) + m[..., None, :3, 3]

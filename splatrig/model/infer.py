@@ -723,7 +723,7 @@ class Rigger:
             q = queries[lo : lo + chunk][None]
             nq = None if normals is None else normals[lo : lo + chunk][None]
             with self.amp():
-                logits = dec(q, nq, bones.posed_heads, bones.posed_tails, bones.rotations, ctx)
+                logits = dec(q, nq, bones.posed_heads, bones.posed_tails, ctx)
             i, v = postprocess(logits[0].float().softmax(-1))
             idx.append(i)
             val.append(v)

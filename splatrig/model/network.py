@@ -35,7 +35,6 @@ from .geometry import (
     farthest_point_indices,
     gather_points,
     project_rotation,
-    rest_offsets,
     rotation_from_6d,
     segment_features,
 )
@@ -77,7 +76,6 @@ class NetConfig:
     weight_mlp_ratio: int = 2
     critic: bool = False
     coarse_turns: bool = False
-    weight_rest_offsets: bool = False
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -93,7 +91,6 @@ class NetConfig:
             weight_mlp_ratio=d["weight_mlp_ratio"],
             critic=d.get("critic", False),  # weights from before the critic have none
             coarse_turns=d.get("coarse_turns", False),  # nor from before the turn classifier
-            weight_rest_offsets=d.get("weight_rest_offsets", False),  # nor the rest offsets
         )
 
 
@@ -286,33 +283,19 @@ def _place_rows(
 
 class WeightDecoder(nn.Module):
     """Per-point blend-weight logits from the point, its offsets to the predicted bone
-    segments, the shape latents and the bone tokens; with ``rest_offsets``, also its offset
-    from each bone's head carried into the rest pose by that bone
-    (:func:`~.geometry.rest_offsets`), which reads the same in every pose."""
+    segments, the shape latents and the bone tokens."""
 
-    def __init__(
-        self, width: int, heads: int, ctx_width: int, mlp_ratio: int, rest_offsets: bool = False
-    ) -> None:
+    def __init__(self, width: int, heads: int, ctx_width: int, mlp_ratio: int) -> None:
         super().__init__()
         self.encoding = FourierEncoding()
         self.embed = NormalAttention(width, heads, self.encoding)
         self.skeleton = nn.Linear(NUM_BONES * 5, width)
-        self.rest: nn.Linear | None = None
         blocks = {"cross": True, "self_attn": False, "ctx_dim": ctx_width, "mlp_ratio": mlp_ratio}
         self.latent_block = Block(width, heads, **blocks)
         self.bone_block = Block(width, heads, **blocks)
         self.norm = nn.LayerNorm(width)
         self.head = nn.Linear(width, NUM_BONES)
         self.distance_gain = nn.Parameter(torch.tensor(10.0))
-        if rest_offsets:
-            self.add_rest_offsets()
-
-    def add_rest_offsets(self) -> None:
-        """Give the decoder the rest-pose offsets as an input. Their projection starts at
-        zero, so a trained decoder's outputs stay what they were until it learns to use them."""
-        self.rest = nn.Linear(NUM_BONES * 3, self.skeleton.out_features).to(self.skeleton.weight)
-        nn.init.zeros_(self.rest.weight)
-        nn.init.zeros_(self.rest.bias)
 
     def context(self, latents: torch.Tensor, bone_tokens: torch.Tensor) -> tuple:
         """Keys/values of both contexts, computed once per shape."""
@@ -324,17 +307,12 @@ class WeightDecoder(nn.Module):
         normals: torch.Tensor | None,
         heads: torch.Tensor,
         tails: torch.Tensor,
-        rotations: torch.Tensor,
         context: tuple,
     ) -> torch.Tensor:
-        """(B, Q, 3) query points (+ normals), posed segments (B, 52, 3) and the bones'
-        pose-to-rest rotations (B, 52, 3, 3) -> logits (B, Q, 52)."""
+        """(B, Q, 3) query points (+ normals) and posed segments (B, 52, 3) -> logits (B, Q, 52)."""
         seg = segment_features(points.float(), heads.float(), tails.float())
         h = self.embed(points, normals)
         h = h + self.skeleton(seg.flatten(-2).to(h.dtype))
-        if self.rest is not None:
-            rel = rest_offsets(points.float(), heads.float(), rotations.float())
-            h = h + self.rest(rel.flatten(-2).to(h.dtype))
         h = self.latent_block(h, kv=context[0])
         h = self.bone_block(h, kv=context[1])
         h = self.norm(h).float()
@@ -345,20 +323,11 @@ class WeightDecoder(nn.Module):
 class FineNet(nn.Module):
     """Working-frame points (+ normals) -> bones, pose-to-rest rotations, blend weights."""
 
-    def __init__(
-        self,
-        cfg: StageConfig,
-        weight_width: int,
-        weight_heads: int,
-        weight_mlp_ratio: int,
-        weight_rest_offsets: bool = False,
-    ) -> None:
+    def __init__(self, cfg: StageConfig, weight_width: int, weight_heads: int, weight_mlp_ratio: int) -> None:
         super().__init__()
         self.encoder = ShapeEncoder(cfg, use_normals=True)
         self.bones = BoneDecoder(cfg)
-        self.weights = WeightDecoder(
-            weight_width, weight_heads, cfg.width, weight_mlp_ratio, weight_rest_offsets
-        )
+        self.weights = WeightDecoder(weight_width, weight_heads, cfg.width, weight_mlp_ratio)
 
     def forward(
         self,
@@ -467,5 +436,5 @@ class RigModel(nn.Module):
         self.cfg = cfg or NetConfig()
         self.coarse = CoarseNet(self.cfg.coarse, self.cfg.coarse_turns)
         c = self.cfg
-        self.fine = FineNet(c.fine, c.weight_width, c.weight_heads, c.weight_mlp_ratio, c.weight_rest_offsets)
+        self.fine = FineNet(c.fine, c.weight_width, c.weight_heads, c.weight_mlp_ratio)
         self.critic = FrameCritic(c.fine.width, c.fine.heads) if c.critic else None

@@ -102,20 +102,12 @@ class TrainStep(nn.Module):
     the skeleton and bone tokens of a free-running bone pass (as at inference) instead of
     the noisy true skeleton, while the bone decoder's own losses stay teacher-forced: a
     fine-tune of the whole network then keeps the decoder suited to the bones it will get.
-
-    ``coarse_turns`` and ``rest_offsets`` add, where the model lacks it, the coarse stage's
-    turn classifier and the weight decoder's rest-pose offsets (which then learn).
     """
 
     PARTS = ("all", "coarse", "weights", "critic")
 
     def __init__(
-        self,
-        model: RigModel,
-        part: str = "all",
-        own_skeleton: bool = False,
-        coarse_turns: bool = False,
-        rest_offsets: bool = False,
+        self, model: RigModel, part: str = "all", own_skeleton: bool = False, coarse_turns: bool = False
     ) -> None:
         super().__init__()
         if part not in self.PARTS:
@@ -124,8 +116,6 @@ class TrainStep(nn.Module):
             raise ValueError(f"own_skeleton applies to part 'all' only, not {part!r}")
         if coarse_turns and part not in ("all", "coarse"):
             raise ValueError(f"coarse_turns needs a part that trains the coarse stage, not {part!r}")
-        if rest_offsets and part not in ("all", "weights"):
-            raise ValueError(f"rest_offsets needs a part that trains the weight decoder, not {part!r}")
         self.model = model
         self.part = part
         self.own_skeleton = own_skeleton
@@ -137,9 +127,6 @@ class TrainStep(nn.Module):
         if coarse_turns and model.coarse.turn_head is None:
             model.cfg = dataclasses.replace(model.cfg, coarse_turns=True)
             model.coarse.add_turn_head()
-        if rest_offsets and model.fine.weights.rest is None:
-            model.cfg = dataclasses.replace(model.cfg, weight_rest_offsets=True)
-            model.fine.weights.add_rest_offsets()
         prefix = {"all": "", "coarse": "coarse.", "weights": "fine.weights.", "critic": "critic."}[part]
         for name, param in model.named_parameters():
             param.requires_grad_(name.startswith(prefix))
@@ -161,7 +148,7 @@ class TrainStep(nn.Module):
         if self.part == "weights":
             with torch.no_grad():
                 lat, tokens, out = fine(t.points, t.normals)
-            skeleton = out
+            skeleton = out[..., :6]
         else:
             teacher = t.bones + PARENT_NOISE * torch.randn_like(t.bones)
             lat, tokens, out = fine(t.points, t.normals, teacher=teacher)
@@ -172,29 +159,16 @@ class TrainStep(nn.Module):
                 # runs from the weight loss back through the levels into the bone predictions
                 # (with that path the joints drifted, 1.16 -> 1.4-1.7 % in 8 minutes).
                 tokens = fine.bones(lat, teacher=free)[0]
-                skeleton = free
+                skeleton = free[..., :6]
             else:
-                noise = SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
-                skeleton = torch.cat([t.bones[..., :6] + noise, t.bones[..., 6:]], dim=-1)
+                skeleton = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
         ctx = fine.weights.context(lat, tokens)
-        logits = fine.weights(
-            t.points,
-            t.normals,
-            skeleton[..., POSED_HEAD],
-            skeleton[..., POSED_TAIL],
-            _rotations(skeleton),
-            ctx,
-        )
+        logits = fine.weights(t.points, t.normals, skeleton[..., POSED_HEAD], skeleton[..., POSED_TAIL], ctx)
         with torch.autocast(t.points.device.type, enabled=False):  # losses in fp32
             terms = fine_loss(out.float(), logits.float(), t)
         if self.part == "weights":
             return {"weights": terms["weights"]}
         return {**coarse, **terms}
-
-
-def _rotations(bones: torch.Tensor) -> torch.Tensor:
-    """(B, 52, 18) bone outputs -> (B, 52, 3, 3) their pose-to-rest rotations."""
-    return rotation_from_6d(bones[..., ROT6D].float())
 
 
 @torch.no_grad()
@@ -203,9 +177,7 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     _, frame, turns = model.coarse(t.coarse_points)
     lat, tokens, out = model.fine(t.points, t.normals)
     ctx = model.fine.weights.context(lat, tokens)
-    logits = model.fine.weights(
-        t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], _rotations(out), ctx
-    )
+    logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
         m = metrics(frame.float(), turns, out.float(), w, t)
@@ -297,12 +269,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="with --part all or coarse: add the coarse stage's turn classifier where the --init "
         "weights lack it, and train it",
     )
-    p.add_argument(
-        "--weight-rest-offsets",
-        action="store_true",
-        help="with --part all or weights: give the weight decoder each point's rest-pose offsets "
-        "from the bones (WeightDecoder.add_rest_offsets) where the --init weights lack them",
-    )
     return p.parse_args(argv)
 
 
@@ -340,14 +306,8 @@ def main(argv: list[str] | None = None) -> None:
             state = {k: notes.get(k, v) for k, v in state.items()}
     else:
         model = RigModel(NetConfig.from_json(args.config) if args.config else NetConfig()).to(device)
-    step_fn = TrainStep(
-        model,
-        part=args.part,
-        own_skeleton=args.own_skeleton,
-        coarse_turns=args.coarse_turns,
-        rest_offsets=args.weight_rest_offsets,
-    )
-    cfg = model.cfg  # after TrainStep, which may add the critic, the turn classifier or the rest offsets
+    step_fn = TrainStep(model, part=args.part, own_skeleton=args.own_skeleton, coarse_turns=args.coarse_turns)
+    cfg = model.cfg  # after TrainStep, which may add the critic or the turn classifier
     trained = [q for q in model.parameters() if q.requires_grad]
     opt = torch.optim.AdamW(trained, lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
     if ckpt_path.exists():
