@@ -297,8 +297,49 @@ def test_the_weight_loss_skips_a_splat_sets_floaters(capsules):
     # Any logits on the floaters leave it as it is (not so where every point is labelled).
     scrambled = torch.where(t.labelled[..., None], logits, 10 * torch.randn_like(logits))
     torch.testing.assert_close(fine_loss(out, scrambled, t)["weights"], loss)
-    t.labelled = torch.ones_like(t.labelled)
+    t.query_labelled = torch.ones_like(t.query_labelled)  # the labels the loss reads
     assert not torch.isclose(fine_loss(out, scrambled, t)["weights"], fine_loss(out, logits, t)["weights"])
+
+
+def test_uniform_weight_queries_come_from_the_uniform_points_only(capsules):
+    """``queries="uniform"`` draws the weight decoder's queries from the pool's uniform
+    points (never its extra hand samples, marked here by their labels), leaves the fine
+    sample as it was, and takes the weight loss there; ``"both"`` is the two together."""
+    b, p = capsules["points"].shape[:2]
+    u = p // 2  # the second half plays the pool's hand samples
+    weights = capsules["weights"].float().clone()
+    weights[:, u:] = 1.0 / NUM_BONES
+    pool = {**capsules, "weights": weights}
+
+    def targets(queries: str, drop: float = 0.0):
+        aug = Augment(normal_drop=drop)
+        return make_targets(pool, 256, 512, aug, torch.Generator().manual_seed(7), u, queries)
+
+    plain, uniform, both = targets("sample"), targets("uniform"), targets("both")
+    assert plain.query_points is plain.points and plain.query_weights is plain.weights
+    assert uniform.query_points.shape == (b, 512, 3) and both.query_points.shape == (b, 1024, 3)
+    for t in (uniform, both):
+        torch.testing.assert_close(t.points, plain.points)
+        torch.testing.assert_close(t.weights, plain.weights)
+    hand_label = (uniform.query_weights - 1.0 / NUM_BONES).abs().amax(-1) < 1e-6
+    assert not hand_label.any()  # the fine sample does draw on them (its hand half)
+    assert ((plain.weights - 1.0 / NUM_BONES).abs().amax(-1) < 1e-6).any()
+    # Each query carries the label of one of the uniform pool points.
+    nearest = torch.cdist(uniform.query_weights, weights[:, :u]).amin(-1)
+    assert nearest.amax() < 1e-5
+    torch.testing.assert_close(both.query_points[:, :512], both.points)
+    torch.testing.assert_close(both.query_points[:, 512:], uniform.query_points)
+    # A sample shown without normals has queries without normals.
+    dropped = targets("uniform", drop=1.0)
+    assert (dropped.normals == 0).all() and (dropped.query_normals == 0).all()
+    out = torch.randn(b, NUM_BONES, 18)
+    logits = torch.randn(b, 512, NUM_BONES)
+    log_w = logits.log_softmax(-1)
+    truth = uniform.query_weights
+    per_point = -(truth * log_w).sum(-1) + 0.5 * (log_w.exp() - truth).abs().sum(-1)
+    torch.testing.assert_close(fine_loss(out, logits, uniform)["weights"], per_point.mean())
+    with pytest.raises(ValueError, match="queries"):
+        targets("hands")
 
 
 def test_critic_batch_labels_match_the_turn_of_each_copy(capsules):

@@ -71,8 +71,9 @@ def coarse_loss(
 def fine_loss(
     out: torch.Tensor, logits: torch.Tensor, t: Targets, num_rest_points: int = 1024
 ) -> dict[str, torch.Tensor]:
-    """``out`` (B, 52, 18) teacher-forced bone outputs, ``logits`` (B, N, 52); the weight term
-    is the mean over the labelled points (``t.labelled``: a splat set's floaters have none)."""
+    """``out`` (B, 52, 18) teacher-forced bone outputs, ``logits`` (B, Q, 52) at the weight
+    queries (``t.query_points``); the weight term is the mean over the labelled queries
+    (``t.query_labelled``: a splat set's floaters have none)."""
     par = _PARENT.to(out.device)
     conn = connected(t)
     link = torch.cat(
@@ -87,8 +88,9 @@ def fine_loss(
         t.points[:, :n], t.weights[:, :n], rot, out[..., POSED_HEAD], out[..., REST_HEAD]
     )
     log_w = logits.log_softmax(-1)
-    per_point = -(t.weights * log_w).sum(-1) + 0.5 * (log_w.exp() - t.weights).abs().sum(-1)
-    labelled = t.labelled.to(per_point.dtype)
+    truth = t.query_weights
+    per_point = -(truth * log_w).sum(-1) + 0.5 * (log_w.exp() - truth).abs().sum(-1)
+    labelled = t.query_labelled.to(per_point.dtype)
     return {
         "joints": F.smooth_l1_loss(out[..., :6], t.bones[..., :6], beta=BETA),
         "rest_joints": F.smooth_l1_loss(out[..., 6:12], t.bones[..., 6:12], beta=BETA),

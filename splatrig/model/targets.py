@@ -45,6 +45,9 @@ class Augment:
 #: W turned 180° about its up axis (y): the character seen from behind.
 BACK_TO_FRONT = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))
 
+#: Where the weight decoder's training queries come from (:func:`make_targets`).
+QUERIES = ("sample", "uniform", "both")
+
 #: The proper sign changes of a frame's axes: identity and the 180° turns about each axis.
 _PROPER_SIGNS = torch.tensor([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 
@@ -71,6 +74,11 @@ class Targets:
     rest_points: torch.Tensor  # (B, N, 3) rest frame
     height: torch.Tensor  # (B,) rest-pose height, normalised units
     labelled: torch.Tensor  # (B, N) bool: the weights are a true label (not a splat set's floater)
+    # The weight decoder's training queries (B, Q, ...), W frame: see make_targets' ``queries``.
+    query_points: torch.Tensor
+    query_normals: torch.Tensor
+    query_weights: torch.Tensor
+    query_labelled: torch.Tensor
 
     @property
     def coarse_points_w(self) -> torch.Tensor:
@@ -105,6 +113,7 @@ def make_targets(
     aug: Augment | None = None,
     generator: torch.Generator | None = None,
     num_uniform: int | None = None,
+    queries: str = "sample",
 ) -> Targets:
     """Factory batch -> :class:`Targets`.
 
@@ -115,7 +124,14 @@ def make_targets(
     the input frame to the rest frame per bone (a similarity). The first ``num_uniform``
     points (default: all) are area-uniform; any after them were sampled near the hands
     and only feed the hand cubes.
+
+    ``queries`` picks the points the weight decoder learns on: ``"sample"`` the fine
+    stage's own sample (half of it in the hand cubes), ``"uniform"`` ``num_fine`` other
+    draws from the uniform points, as the held-out scores and most inference queries are
+    spread, or ``"both"``, the two together.
     """
+    if queries not in QUERIES:
+        raise ValueError(f"queries must be one of {QUERIES}, not {queries!r}")
     aug = aug or Augment()
     pts = sample["points"].float()
     b, p, _ = pts.shape
@@ -165,7 +181,13 @@ def make_targets(
         hands = hands + aug.hand_jitter * torch.randn(hands.shape, device=dev, generator=generator)
     pts_w = _rotate(norm, w)
     idx = hand_focus_indices(pts_w, hands, num_fine, generator=generator, num_uniform=u)
-    normals = _rotate(gather_points(sample["normals"].float(), idx), w)
+    n_sample = idx.shape[1]
+    if queries != "sample":
+        drawn = torch.rand(b, u, device=dev, generator=generator).argsort(-1)[:, :num_fine]
+        idx = torch.cat([idx, drawn], 1)
+    # One perturbation for the sample and its queries, so that a sample without normals
+    # has queries without normals too, as at inference.
+    normals = _perturb_normals(_rotate(gather_points(sample["normals"].float(), idx), w), aug, generator)
     rotations = rot @ hips.transpose(1, 2)[:, None] @ noise.transpose(1, 2)[:, None]
     rest_heads, rest_tails = to_rest(sample["rest_heads"]), to_rest(sample["rest_tails"])
     rest_all = to_rest(sample["rest_points"])
@@ -173,17 +195,27 @@ def make_targets(
     bones = torch.cat([posed_heads, posed_tails, rest_heads, rest_tails, rotation_to_6d(rotations)], dim=-1)
     # A floater's weights are a random surface splat's (factory.splats): no label to learn.
     floater = sample.get("floater", torch.zeros(b, p, dtype=torch.bool, device=dev))
+    points = gather_points(pts_w, idx)
+    weights = gather_points(sample["weights"].float(), idx)
     labelled = ~torch.gather(floater, 1, idx)
+    fine = points[:, :n_sample], normals[:, :n_sample], weights[:, :n_sample], labelled[:, :n_sample]
+    # "sample": the very same tensors, which train.evaluate tells by identity.
+    q = slice(n_sample if queries == "uniform" else 0, None)
+    query = fine if queries == "sample" else (points[:, q], normals[:, q], weights[:, q], labelled[:, q])
     return Targets(
         coarse_points=coarse @ pca,
         coarse_rotation=hips @ pca,
         coarse_heads=heads_n @ pca,
-        points=gather_points(pts_w, idx),
-        normals=_perturb_normals(normals, aug, generator),
+        points=fine[0],
+        normals=fine[1],
         bones=bones,
         rotations=rotations,
-        weights=gather_points(sample["weights"].float(), idx),
-        rest_points=gather_points(rest_all, idx),
+        weights=fine[2],
+        rest_points=gather_points(rest_all, idx[:, :n_sample]),
         height=height,
-        labelled=labelled,
+        labelled=fine[3],
+        query_points=query[0],
+        query_normals=query[1],
+        query_weights=query[2],
+        query_labelled=query[3],
     )

@@ -47,7 +47,7 @@ from .geometry import (
 from .losses import coarse_loss, fine_loss, metrics
 from .network import POSED_HEAD, POSED_TAIL, ROT6D, FrameCritic, NetConfig, RigModel
 from .postprocess import densify, postprocess
-from .targets import BACK_TO_FRONT, TRAIN_AUGMENT, Targets, make_targets
+from .targets import BACK_TO_FRONT, QUERIES, TRAIN_AUGMENT, Targets, make_targets
 from .weights_io import load_weights, save_sharded
 
 VAL_SEED = 10**9
@@ -163,7 +163,8 @@ class TrainStep(nn.Module):
             else:
                 skeleton = t.bones[..., :6] + SKELETON_NOISE * torch.randn_like(t.bones[..., :6])
         ctx = fine.weights.context(lat, tokens)
-        logits = fine.weights(t.points, t.normals, skeleton[..., POSED_HEAD], skeleton[..., POSED_TAIL], ctx)
+        bone_ends = skeleton[..., POSED_HEAD], skeleton[..., POSED_TAIL]
+        logits = fine.weights(t.query_points, t.query_normals, *bone_ends, ctx)
         with torch.autocast(t.points.device.type, enabled=False):  # losses in fp32
             terms = fine_loss(out.float(), logits.float(), t)
         if self.part == "weights":
@@ -181,6 +182,12 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
         m = metrics(frame.float(), turns, out.float(), w, t)
+    if t.query_points is not t.points:  # the error where the weight decoder learns
+        bone_ends = out[..., POSED_HEAD], out[..., POSED_TAIL]
+        logits = model.fine.weights(t.query_points, t.query_normals, *bone_ends, ctx)
+        with torch.autocast(t.points.device.type, enabled=False):
+            w = densify(*postprocess(logits.float().softmax(-1)))
+        m["query_weight_err"] = 0.5 * (w - t.query_weights).abs().sum(-1).mean(-1)
     # Shown from behind (W turned back to front), does the hips pose-to-rest say so? Right
     # where the predicted rotation lies within 90° of the true one, BACK_TO_FRONT included.
     flip = BACK_TO_FRONT.to(t.points)
@@ -264,6 +271,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "free-running (as at inference), not on the noisy true ones",
     )
     p.add_argument(
+        "--weight-queries",
+        choices=QUERIES,
+        default="sample",
+        help="where the weight decoder learns: the fine stage's hand-focused sample, as many "
+        "area-uniform points instead, or both (targets.make_targets)",
+    )
+    p.add_argument(
         "--coarse-turns",
         action="store_true",
         help="with --part all or coarse: add the coarse stage's turn classifier where the --init "
@@ -332,7 +346,7 @@ def main(argv: list[str] | None = None) -> None:
         # Seeded sub-sampling too, so that every call of a run scores the very same points.
         rng = torch.Generator(device).manual_seed(VAL_SEED + i)
         sample = gen.sample(args.batch, args.pool, seed=VAL_SEED + i, **variety)
-        return make_targets(sample, nc, nf, None, rng, uniform)
+        return make_targets(sample, nc, nf, None, rng, uniform, args.weight_queries)
 
     val_set = [val_batch(i) for i in range(args.val_batches)] if rank == 0 else []
     curve = out_dir / "curve.csv"
@@ -342,6 +356,8 @@ def main(argv: list[str] | None = None) -> None:
         fields[-1:-1] = ["critic_acc", "critic_facing_acc"]
     if cfg.coarse_turns:
         fields[-1:-1] = ["turn_acc"]
+    if args.weight_queries != "sample":
+        fields[-1:-1] = ["query_weight_err"]
 
     def validate(loss: float, rate: float, lr: float) -> None:
         model.eval()
@@ -400,7 +416,7 @@ def main(argv: list[str] | None = None) -> None:
             else:
                 batch = gen.sample(args.batch, args.pool, seed=seed, **variety)
                 batch_uniform = uniform
-        t = make_targets(batch, nc, nf, augment, num_uniform=batch_uniform)
+        t = make_targets(batch, nc, nf, augment, num_uniform=batch_uniform, queries=args.weight_queries)
         with amp:
             terms = step_fn(t)
         loss = sum(terms.values())
