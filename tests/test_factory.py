@@ -280,6 +280,9 @@ def test_bulky_garments_stand_off_the_body_and_keep_exact_labels(gen):
     from splatrig.evaluation.metrics import point_segment_distance
     from splatrig.factory.generator import PART_INDEX
 
+    names = gen.proxy_names
+    if not (names.get("clothes") and names.get("shoes")):
+        pytest.skip(f"the factory asset has no clothes or shoes (it was built without {PROXIES})")
     kw = {"seed": 5, "pose_share": {"random": 1.0}, "slot_share": {"clothes": 1.0, "shoes": 1.0},
           "low_poly_share": 0.0}  # fmt: skip
     plain = gen.sample(1, 8192, **kw)
