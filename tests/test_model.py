@@ -1165,20 +1165,20 @@ def test_zero_budget_run_scores_its_init_weights(tmp_path):
     assert init.keys() == kept.keys() and all(torch.equal(init[k], kept[k]) for k in init)
 
 
-def test_uniform_weight_queries_add_their_own_validation_column(tmp_path):
-    """With ``--weight-queries uniform`` the curve also scores the weights where the decoder
-    learns (``query_weight_err``), on other points than the fine sample's ``weight_err``."""
+def test_the_curve_scores_the_weights_on_area_uniform_points_too(tmp_path):
+    """Whatever ``--weight-queries``, the curve's ``query_weight_err`` scores the weights on
+    area-uniform validation points, other points than the fine sample's ``weight_err``."""
     from splatrig.model import train
 
     shards = _train_tiny_on_capsules(tmp_path / "a", 0.003)
     out = tmp_path / "b"
     train.main([*CAPSULE_TRAINING, "--out", str(out), "--init", *shards, "--part", "weights",
                 "--weight-queries", "uniform", "--budget-min", "0.003"])  # fmt: skip
-    header, *rows = (out / "curve.csv").read_text().splitlines()
-    row = dict(zip(header.split(","), rows[-1].split(","), strict=True))
-    assert int(row["step"]) > 0
-    assert math.isfinite(float(row["query_weight_err"])) and row["query_weight_err"] != row["weight_err"]
-    assert "query_weight_err" not in (tmp_path / "a" / "curve.csv").read_text().splitlines()[0]
+    for run in ("a", "b"):
+        header, *rows = (tmp_path / run / "curve.csv").read_text().splitlines()
+        row = dict(zip(header.split(","), rows[-1].split(","), strict=True))
+        assert int(row["step"]) > 0
+        assert math.isfinite(float(row["query_weight_err"])) and row["query_weight_err"] != row["weight_err"]
 
 
 def test_training_runs_under_torchrun_with_two_ranks(tmp_path):

@@ -174,7 +174,8 @@ class TrainStep(nn.Module):
 
 @torch.no_grad()
 def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
-    """Free-running validation of both stages on one batch (fine stage in the true frame)."""
+    """Free-running validation of both stages on one batch (fine stage in the true frame);
+    where the batch has its own weight queries, ``query_weight_err`` scores the weights there."""
     _, frame, turns = model.coarse(t.coarse_points)
     lat, tokens, out = model.fine(t.points, t.normals)
     ctx = model.fine.weights.context(lat, tokens)
@@ -182,7 +183,7 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     with torch.autocast(t.points.device.type, enabled=False):
         w = densify(*postprocess(logits.float().softmax(-1)))
         m = metrics(frame.float(), turns, out.float(), w, t)
-    if t.query_points is not t.points:  # the error where the weight decoder learns
+    if t.query_points is not t.points:
         bone_ends = out[..., POSED_HEAD], out[..., POSED_TAIL]
         logits = model.fine.weights(t.query_points, t.query_normals, *bone_ends, ctx)
         with torch.autocast(t.points.device.type, enabled=False):
@@ -346,18 +347,19 @@ def main(argv: list[str] | None = None) -> None:
         # Seeded sub-sampling too, so that every call of a run scores the very same points.
         rng = torch.Generator(device).manual_seed(VAL_SEED + i)
         sample = gen.sample(args.batch, args.pool, seed=VAL_SEED + i, **variety)
-        return make_targets(sample, nc, nf, None, rng, uniform, args.weight_queries)
+        # Area-uniform queries, whatever --weight-queries: the curve's query_weight_err is
+        # spread as the held-out scores are (its weight_err is the hand-focused sample's).
+        return make_targets(sample, nc, nf, None, rng, uniform, "uniform")
 
     val_set = [val_batch(i) for i in range(args.val_batches)] if rank == 0 else []
     curve = out_dir / "curve.csv"
     fields = ["step", "samples", "minutes", "lr", "loss", "joint_pct", "rest_joint_pct", "weight_err",
-              "pose_to_rest_pct", "frame_deg", "back_to_front_acc", "samples_per_s"]  # fmt: skip
+              "pose_to_rest_pct", "frame_deg", "back_to_front_acc", "query_weight_err",
+              "samples_per_s"]  # fmt: skip
     if cfg.critic:
         fields[-1:-1] = ["critic_acc", "critic_facing_acc"]
     if cfg.coarse_turns:
         fields[-1:-1] = ["turn_acc"]
-    if args.weight_queries != "sample":
-        fields[-1:-1] = ["query_weight_err"]
 
     def validate(loss: float, rate: float, lr: float) -> None:
         model.eval()
