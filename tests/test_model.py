@@ -322,7 +322,8 @@ def test_uniform_weight_queries_come_from_the_uniform_points_only(capsules):
         torch.testing.assert_close(t.points, plain.points)
         torch.testing.assert_close(t.weights, plain.weights)
     hand_label = (uniform.query_weights - 1.0 / NUM_BONES).abs().amax(-1) < 1e-6
-    assert not hand_label.any()  # the fine sample does draw on them (its hand half)
+    assert not hand_label.any()
+    # ... which the fine sample's hand half does draw on.
     assert ((plain.weights - 1.0 / NUM_BONES).abs().amax(-1) < 1e-6).any()
     # Each query carries the label of one of the uniform pool points.
     nearest = torch.cdist(uniform.query_weights, weights[:, :u]).amin(-1)
