@@ -66,6 +66,37 @@ class Mesh:
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
 
 
+def mesh_pieces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) int64 piece of each vertex: 0..P-1, the connected components of the triangles.
+
+    Vertices at the same position count as one (a glTF mesh splits them along its UV and
+    normal seams), so a piece is what a modeller sees as one, not one per seam patch. A
+    vertex in no triangle is a piece of its own.
+
+    Args: vertices (V, 3), faces (F, 3) int.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    extent = float(np.ptp(v, axis=0).max()) if len(v) else 0.0
+    # Positions to a millionth of the extent: a seam's copies are equal, rounding aside.
+    welded = np.unique(np.round(v / max(extent, 1e-30) * 1e6), axis=0, return_inverse=True)[1].ravel()
+    f = welded[np.asarray(faces, dtype=np.int64)]
+    a, b = np.concatenate([f[:, 0], f[:, 1]]), np.concatenate([f[:, 1], f[:, 2]])
+    label = np.arange(welded.max() + 1 if len(welded) else 0)
+    while True:  # min-label hooking and pointer jumping: about log2 of the pieces' diameter rounds
+        low = np.minimum(label[a], label[b])
+        new = label.copy()
+        np.minimum.at(new, label[a], low)
+        np.minimum.at(new, label[b], low)
+        np.minimum.at(new, a, low)
+        np.minimum.at(new, b, low)
+        while not np.array_equal(new[new], new):
+            new = new[new]
+        if np.array_equal(new, label):
+            break
+        label = new
+    return np.unique(label, return_inverse=True)[1].ravel()[welded]
+
+
 def _bind_placed_gltf(gl: GltfDocument) -> tuple[Any, str] | None:
     """For a glTF-family file ``gl`` with skinned meshes, the file's JSON rewritten so that
     each skinned mesh node is a scene root placed by its skin's bind pose, with every buffer

@@ -11,6 +11,7 @@ import pytest
 import trimesh
 
 from splatrig import Gaussians, Mesh, SplatrigError, load_input, load_mesh, save_ply
+from splatrig.mesh import mesh_pieces
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 CHARACTERS = SHARED / "data" / "characters"
@@ -162,3 +163,52 @@ def test_compressed_splat_ply_is_decoded(tmp_path: Path) -> None:
     assert isinstance(splats, Gaussians) and len(splats) == 600
     # Written in Morton order: compare sorted coordinates, within 10-bit quantisation of a chunk box.
     assert np.abs(np.sort(splats.means, axis=0) - np.sort(means, axis=0)).max() < 2.0 / 1023
+
+
+def _pieces_by_search(vertices: np.ndarray, faces: np.ndarray) -> list[set[int]]:
+    """The reference: a breadth-first search over triangles sharing a vertex position."""
+    key = {i: tuple(p) for i, p in enumerate(vertices.tolist())}
+    by_pos: dict[tuple, set[int]] = {}
+    for i, k in key.items():
+        by_pos.setdefault(k, set()).add(i)
+    neighbours: dict[tuple, set[tuple]] = {k: set() for k in by_pos}
+    for tri in faces.tolist():
+        for a in tri:
+            neighbours[key[a]] |= {key[b] for b in tri}
+    seen: set[tuple] = set()
+    out = []
+    for start in by_pos:
+        if start in seen:
+            continue
+        todo, piece = [start], set()
+        seen.add(start)
+        while todo:
+            k = todo.pop()
+            piece |= by_pos[k]
+            for n in neighbours[k] - seen:
+                seen.add(n)
+                todo.append(n)
+        out.append(piece)
+    return out
+
+
+def test_mesh_pieces_match_a_search_and_weld_seams():
+    """Separate boxes are separate pieces; a box split along a seam (its vertices repeated
+    at the same positions, as glTF stores them) stays one; a loose vertex is its own."""
+    rng = np.random.default_rng(3)
+    parts, offset = [], 0
+    for k in range(6):
+        box = trimesh.creation.box(extents=rng.uniform(0.2, 1.0, 3))
+        box.apply_translation([2.0 * k, 0.0, 0.0])
+        v, f = np.asarray(box.vertices), np.asarray(box.faces)
+        if k % 2:  # a seam: every face gets its own copies of its corners
+            v, f = v[f.ravel()], np.arange(3 * len(f)).reshape(-1, 3)
+        parts.append((v, f + offset))
+        offset += len(v)
+    vertices = np.concatenate([v for v, _ in parts] + [[[50.0, 0.0, 0.0]]])
+    faces = np.concatenate([f for _, f in parts])
+    order = rng.permutation(len(faces))
+    pieces = mesh_pieces(vertices, faces[order])
+    assert pieces.shape == (len(vertices),) and pieces.max() + 1 == 7
+    found = [set(np.flatnonzero(pieces == p).tolist()) for p in range(7)]
+    assert sorted(map(sorted, found)) == sorted(map(sorted, _pieces_by_search(vertices, faces)))

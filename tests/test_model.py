@@ -38,7 +38,7 @@ from splatrig.model.network import (
     StageConfig,
     parent_values,
 )
-from splatrig.model.postprocess import densify, postprocess
+from splatrig.model.postprocess import RIGID_PIECE_SHARE, densify, postprocess, rigid_pieces
 from splatrig.model.targets import TRAIN_AUGMENT, Augment, make_targets
 from splatrig.model.train import TrainStep, critic_batch
 from splatrig.model.weights_io import (
@@ -916,6 +916,34 @@ def test_postprocess_invariants():
     ]
     kept = densify(*postprocess(w2 / w2.sum(-1, keepdim=True)))
     assert not (kept[:, others] > 0).any() and (kept[:, finger] > 0).all()
+
+
+def test_rigid_pieces_bind_only_the_pieces_that_are_nearly_one_bone():
+    """A piece whose vertices are dominated by one bone at RIGID_PIECE_SHARE or more goes
+    wholly to the bone of largest summed weight; the other pieces keep their blends."""
+    rng = np.random.default_rng(2)
+    n = 200
+    pieces = np.repeat([0, 1], n // 2)
+    idx = np.tile([3, 4, 5, 6], (n, 1))
+    val = rng.dirichlet([1, 1, 1, 1], n).astype(np.float32)
+    # Piece 0: 95 % of its vertices dominated by bone 3 (>= 0.9); piece 1: an even split.
+    val[:95] = [0.7, 0.1, 0.1, 0.1]
+    val[95:100] = [0.1, 0.7, 0.1, 0.1]
+    val[100:150] = [0.6, 0.3, 0.05, 0.05]
+    val[150:] = [0.3, 0.6, 0.05, 0.05]
+    new_idx, new_val = rigid_pieces(idx, val, pieces)
+    assert RIGID_PIECE_SHARE <= 0.95
+    assert (new_idx[:100, 0] == 3).all() and (new_val[:100, 0] == 1).all() and (new_val[:100, 1:] == 0).all()
+    assert np.array_equal(new_idx[100:], idx[100:]) and np.array_equal(new_val[100:], val[100:])
+    np.testing.assert_allclose(new_val.sum(1), 1.0, atol=1e-6)
+    # The rigid bone is the summed-weight favourite, not the vote winner: here bone 4.
+    val2 = val.copy()
+    val2[:95] = [0.5, 0.45, 0.03, 0.02]
+    val2[95:100] = [0.0, 1.0, 0.0, 0.0]
+    assert (rigid_pieces(idx, val2, pieces)[0][:100, 0] == 4).all()
+    # At a share above the piece's, nothing moves.
+    unchanged = rigid_pieces(idx, val, pieces, share=0.96)
+    assert np.array_equal(unchanged[0], idx) and np.array_equal(unchanged[1], val)
 
 
 def test_chunked_weights_equal_unchunked(tiny_model, capsules):

@@ -45,7 +45,7 @@ from .geometry import (
 )
 from .humanoid import require_humanoid
 from .network import MIRROR_X, ROT6D, BoneOutputs, RigModel, mirror_bone_points
-from .postprocess import postprocess
+from .postprocess import postprocess, rigid_pieces
 from .targets import HANDS
 from .weights_io import DEFAULT_SEARCH_WEIGHTS, DEFAULT_WEIGHTS, load_weights
 
@@ -880,9 +880,10 @@ def rig(
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
-        frame and units) and the rest-pose copy of the input.
+        frame and units; a mesh's nearly one-bone pieces bound rigidly,
+        :func:`~splatrig.model.postprocess.rigid_pieces`) and the rest-pose copy of the input.
     """
-    from ..mesh import Mesh, load_input
+    from ..mesh import Mesh, load_input, mesh_pieces
     from .inputs import shape_from_gaussians, shape_from_mesh
 
     path = None
@@ -904,6 +905,11 @@ def rig(
     rigger = _rigger(None if weights is None else os.fspath(weights), str(device))
     front_vec = front_prior(forward, up_vec, getattr(source, "front", None))
     rigged = rigger.rig_points(shape, seed=seed, up=up_vec, forward=forward_vec, front=front_vec).rig
+    if isinstance(source, Mesh):
+        pieces = mesh_pieces(source.vertices, source.faces)
+        rigged.weight_indices, rigged.weight_values = rigid_pieces(
+            rigged.weight_indices, rigged.weight_values, pieces
+        )
     rigged.source = path or getattr(source, "path", "") or ""
     if up_vec is not None:  # the user or the format told us: the rig file has a field for it
         rigged.up_axis = axis_name(up_vec)

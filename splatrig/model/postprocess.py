@@ -1,5 +1,5 @@
 """Blend-weight post-processing: drop bones that conflict with a point's dominant bone,
-keep the top k, renormalise.
+keep the top k, renormalise; for meshes, bind nearly rigid pieces rigidly.
 
 Conflicts (Make-It-Animatable's rule, stated per bone pair in :func:`compatible`): bones
 of the other body side; other fingers of the same hand; forearm, hand and fingers
@@ -61,3 +61,33 @@ def densify(indices: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     """(..., k) indices and values -> (..., 52) dense weights."""
     dense = torch.zeros(indices.shape[:-1] + (NUM_BONES,), dtype=values.dtype, device=values.device)
     return dense.scatter_add_(-1, indices, values)
+
+
+#: A mesh piece is bound rigidly where at least this share of its vertices has one dominant
+#: bone. Hard-surface characters (robots, mannequins, many game characters) are modelled as
+#: separate pieces, one per bone, and skinned rigidly; the network's blends (anny's) would
+#: bend such a piece. A piece that spans a joint (a sleeve, a body in one piece) stays as it is.
+RIGID_PIECE_SHARE = 0.9
+
+
+def rigid_pieces(
+    indices: np.ndarray, values: np.ndarray, pieces: np.ndarray, share: float = RIGID_PIECE_SHARE
+) -> tuple[np.ndarray, np.ndarray]:
+    """Weights (N, k) ``indices`` / ``values`` and (N,) ``pieces`` (:func:`splatrig.mesh.mesh_pieces`)
+    -> new (indices, values): every piece in which at least ``share`` of the vertices have
+    the same dominant bone goes wholly to the bone with the largest summed weight over it
+    (weight 1 in the first slot, 0 in the others); the other pieces are unchanged."""
+    idx, val = np.asarray(indices), np.asarray(values)
+    n_pieces = int(pieces.max()) + 1 if len(pieces) else 0
+    dominant = np.take_along_axis(idx, val.argmax(1)[:, None], 1)[:, 0]
+    votes = np.zeros((n_pieces, NUM_BONES), dtype=np.int64)
+    np.add.at(votes, (pieces, dominant), 1)
+    mass = np.zeros((n_pieces, NUM_BONES))
+    np.add.at(mass, (np.repeat(pieces, idx.shape[1]), idx.ravel()), val.ravel())
+    rigid = votes.max(1) >= share * votes.sum(1)
+    hit = rigid[pieces]
+    idx, val = idx.copy(), val.copy()
+    idx[hit, 0] = mass.argmax(1)[pieces[hit]]
+    val[hit] = 0
+    val[hit, 0] = 1
+    return idx, val
