@@ -81,3 +81,25 @@ def test_the_bundled_character_and_a_real_one_pass():
     if not real.exists():
         pytest.skip(f"{real} absent")
     splatrig.rig(real, rest=False)
+
+
+@needs_weights
+def test_a_meshs_nearly_one_bone_pieces_are_bound_rigidly_unless_asked_not_to():
+    """``rig`` applies :func:`rigid_pieces` to a mesh's own prediction, and only that:
+    ``rigid_mesh_pieces=False`` gives the network's blends."""
+    from splatrig.mesh import mesh_pieces
+    from splatrig.model.postprocess import rigid_pieces
+
+    boxes = [trimesh.creation.box((0.3, 0.3, 1.0)).subdivide() for _ in range(4)]
+    for k, b in enumerate(boxes):
+        b.apply_translation([0.4 * k, 0.0, 0.0])
+    mesh = _mesh(trimesh.util.concatenate(boxes))
+    rigid, _ = splatrig.rig(mesh, rest=False, check_humanoid=False)
+    blended, _ = splatrig.rig(mesh, rest=False, check_humanoid=False, rigid_mesh_pieces=False)
+    pieces = mesh_pieces(mesh.vertices, mesh.faces)
+    assert pieces.max() + 1 == 4
+    expect = rigid_pieces(blended.weight_indices, blended.weight_values, pieces)
+    np.testing.assert_array_equal(rigid.weight_indices, expect[0])
+    np.testing.assert_array_equal(rigid.weight_values, expect[1])
+    # With the shipped weights one of the four boxes is nearly one bone, so the rule did act.
+    assert not np.array_equal(rigid.weight_values, blended.weight_values)

@@ -41,6 +41,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-humanoid-check", action="store_true", help="rig even inputs that do not look humanoid"
     )
+    p.add_argument(
+        "--blend-pieces",
+        action="store_true",
+        help="keep the network's blended weights on a mesh's separate pieces that are nearly one "
+        "bone (default: bind such pieces rigidly, as robots and mannequins are modelled)",
+    )
 
 
 def expand(inputs: list[str]) -> list[Path]:
@@ -112,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
                 check_humanoid=not args.no_humanoid_check,
                 up=args.up,
                 forward=args.forward,
+                rigid_mesh_pieces=not args.blend_pieces,
             )
             save_rig(rig, rig_path)
             if rest_path is not None:

@@ -847,6 +847,7 @@ def rig(
     check_humanoid: bool = True,
     up: str | Sequence[float] | None = "auto",
     forward: str | Sequence[float] | None = "auto",
+    rigid_mesh_pieces: bool = True,
 ) -> tuple[Rig, Gaussians | Mesh | None]:
     """Rig a humanoid splat set or mesh: ``rig, rest = splatrig.rig("character.ply")``.
 
@@ -877,11 +878,13 @@ def rig(
             and the up is known, a facing found more than
             :data:`~splatrig.conventions.FRONT_TIE_DEG` degrees from that front (the
             search's front/back confusion) is turned to it; ``"any"`` or None: searched.
+        rigid_mesh_pieces: for a mesh, bind each separate piece whose vertices are nearly
+            all dominated by one bone rigidly to it (:func:`~.postprocess.rigid_pieces`);
+            ``False`` keeps the network's blends there.
 
     Returns:
         The :class:`~splatrig.rigfile.Rig` (weights for every splat / vertex, in the input's
-        frame and units; a mesh's nearly one-bone pieces bound rigidly,
-        :func:`~splatrig.model.postprocess.rigid_pieces`) and the rest-pose copy of the input.
+        frame and units) and the rest-pose copy of the input.
     """
     from ..mesh import Mesh, load_input, mesh_pieces
     from .inputs import shape_from_gaussians, shape_from_mesh
@@ -905,7 +908,7 @@ def rig(
     rigger = _rigger(None if weights is None else os.fspath(weights), str(device))
     front_vec = front_prior(forward, up_vec, getattr(source, "front", None))
     rigged = rigger.rig_points(shape, seed=seed, up=up_vec, forward=forward_vec, front=front_vec).rig
-    if isinstance(source, Mesh):
+    if rigid_mesh_pieces and isinstance(source, Mesh):
         pieces = mesh_pieces(source.vertices, source.faces)
         rigged.weight_indices, rigged.weight_values = rigid_pieces(
             rigged.weight_indices, rigged.weight_values, pieces
