@@ -66,20 +66,36 @@ class Mesh:
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
 
 
+def weld(vertices: np.ndarray, faces: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge coincident vertices (a glTF mesh splits them along its UV and normal seams).
+
+    Positions are compared rounded to ``tol`` (input units). Returns (unique vertices (U, 3),
+    faces on them (F', 3) without the triangles that collapsed, inverse map (V,) into U).
+    """
+    key = np.round(vertices / tol).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    tri = inverse[faces]
+    keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
+    return vertices[first], tri[keep], inverse
+
+
 def mesh_pieces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V,) int64 piece of each vertex: 0..P-1, the connected components of the triangles.
 
-    Vertices at the same position count as one (a glTF mesh splits them along its UV and
-    normal seams), so a piece is what a modeller sees as one, not one per seam patch. A
-    vertex in no triangle is a piece of its own.
+    Vertices at the same position count as one (:func:`weld`), so a piece is what a
+    modeller sees as one, not one per seam patch. A vertex in no triangle is a piece of
+    its own.
 
     Args: vertices (V, 3), faces (F, 3) int.
     """
     v = np.asarray(vertices, dtype=np.float64)
     extent = float(np.ptp(v, axis=0).max()) if len(v) else 0.0
-    # Positions to a millionth of the extent: a seam's copies are equal, rounding aside.
-    welded = np.unique(np.round(v / max(extent, 1e-30) * 1e6), axis=0, return_inverse=True)[1].ravel()
-    f = welded[np.asarray(faces, dtype=np.int64)]
+    # To a millionth of the extent: a seam's copies are equal, rounding aside. The inverse
+    # map on the original faces, so that a triangle collapsed by the welding still connects.
+    tri = np.asarray(faces, dtype=np.int64)
+    welded = weld(v, tri, 1e-6 * max(extent, 1e-30))[2]
+    f = welded[tri]
     a, b = np.concatenate([f[:, 0], f[:, 1]]), np.concatenate([f[:, 1], f[:, 2]])
     label = np.arange(welded.max() + 1 if len(welded) else 0)
     while True:  # min-label hooking and pointer jumping: about log2 of the pieces' diameter rounds

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..mesh import weld
 from ..skeleton import NUM_BONES, PARENTS
 from .metrics import point_segment_distance, sample_bones
 
@@ -51,16 +52,6 @@ def nearest_bone_weights(
         d = point_segment_distance(points[s : s + 8192], bones)
         out[np.arange(s, s + len(d)), idx[d.argmin(1)]] = 1.0
     return out
-
-
-def _welded(vertices: np.ndarray, faces: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Merge coincident vertices (UV seams): (unique vertices, faces, inverse map (V,))."""
-    key = np.round(vertices / tol).astype(np.int64)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    tri = inverse[faces]
-    keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
-    return vertices[first], tri[keep], inverse
 
 
 def voxel_proxy(
@@ -170,9 +161,9 @@ def _segments_and_welded(
     height: float,
 ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """What the bone-heat baselines share: present bone indices, their (k, 2, 3) segments with
-    a length (:func:`_with_length`), and the mesh welded at UV seams (:func:`_welded`)."""
+    a length (:func:`_with_length`), and the mesh welded at UV seams (:func:`splatrig.mesh.weld`)."""
     idx, bones = _bones(heads, tails, present)
-    return idx, _with_length(bones, height), _welded(vertices, faces, 1e-6 * height)
+    return idx, _with_length(bones, height), weld(vertices, faces, 1e-6 * height)
 
 
 def heat_weights(
