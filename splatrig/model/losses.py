@@ -101,6 +101,11 @@ def fine_loss(
     }
 
 
+def weight_error(weights: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """(B, N, 52) weights against the truth -> (B,) mean ½ L1 per sample (METRICS.md)."""
+    return 0.5 * (weights - truth).abs().sum(-1).mean(-1)
+
+
 @torch.no_grad()
 def metrics(
     coarse_frame: torch.Tensor,
@@ -129,7 +134,7 @@ def metrics(
     return {
         "joint_pct": joint_err(POSED_HEAD, POSED_TAIL),
         "rest_joint_pct": joint_err(REST_HEAD, REST_TAIL),
-        "weight_err": 0.5 * (weights - t.weights).abs().sum(-1).mean(-1),
+        "weight_err": weight_error(weights, t.weights),
         "pose_to_rest_pct": 100.0 * (rest - t.rest_points).norm(dim=-1).mean(-1) / t.height,
         "frame_deg": torch.rad2deg(rotation_angle(coarse_frame.transpose(1, 2) @ t.coarse_rotation)),
     } | (

@@ -44,7 +44,7 @@ from .geometry import (
     small_rotation,
     yaw_rotation,
 )
-from .losses import coarse_loss, fine_loss, metrics
+from .losses import coarse_loss, fine_loss, metrics, weight_error
 from .network import POSED_HEAD, POSED_TAIL, ROT6D, FrameCritic, NetConfig, RigModel
 from .postprocess import densify, postprocess
 from .targets import BACK_TO_FRONT, QUERIES, TRAIN_AUGMENT, Targets, make_targets
@@ -179,16 +179,18 @@ def evaluate(model: RigModel, t: Targets) -> dict[str, torch.Tensor]:
     _, frame, turns = model.coarse(t.coarse_points)
     lat, tokens, out = model.fine(t.points, t.normals)
     ctx = model.fine.weights.context(lat, tokens)
-    logits = model.fine.weights(t.points, t.normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
+
+    def weights_at(points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        """Post-processed (B, Q, 52) weights of the queries, on the free-running skeleton."""
+        logits = model.fine.weights(points, normals, out[..., POSED_HEAD], out[..., POSED_TAIL], ctx)
+        with torch.autocast(t.points.device.type, enabled=False):
+            return densify(*postprocess(logits.float().softmax(-1)))
+
+    w = weights_at(t.points, t.normals)
     with torch.autocast(t.points.device.type, enabled=False):
-        w = densify(*postprocess(logits.float().softmax(-1)))
         m = metrics(frame.float(), turns, out.float(), w, t)
     if t.query_points is not t.points:
-        bone_ends = out[..., POSED_HEAD], out[..., POSED_TAIL]
-        logits = model.fine.weights(t.query_points, t.query_normals, *bone_ends, ctx)
-        with torch.autocast(t.points.device.type, enabled=False):
-            w = densify(*postprocess(logits.float().softmax(-1)))
-        m["query_weight_err"] = 0.5 * (w - t.query_weights).abs().sum(-1).mean(-1)
+        m["query_weight_err"] = weight_error(weights_at(t.query_points, t.query_normals), t.query_weights)
     # Shown from behind (W turned back to front), does the hips pose-to-rest say so? Right
     # where the predicted rotation lies within 90° of the true one, BACK_TO_FRONT included.
     flip = BACK_TO_FRONT.to(t.points)
